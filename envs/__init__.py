@@ -1,0 +1,1 @@
+"""Environments of reactvla-bench, registered with Gymnasium when ``reactvla_bench`` is imported."""

@@ -1,0 +1,235 @@
+"""The RoboIMI Gymnasium environment: a dual-arm MuJoCo platform with contact rewards."""
+
+from __future__ import annotations
+
+from typing import Any
+
+import gymnasium as gym
+import mujoco
+import numpy as np
+from gymnasium import spaces
+from gymnasium.utils import EzPickle
+
+from .contacts import ContactPairs
+from .kinematics import ARM_JOINTS
+from .peg_socket import PegSocketTask
+from .rendering import CameraRenderer
+from .task import Task
+from .transfer import TransferTask
+
+TASKS: dict[str, type[Task]] = {"peg_socket": PegSocketTask, "transfer": TransferTask}
+OBS_MODES = ("pixels", "state", "all")
+CAMERAS = ("top", "left_wrist", "right_wrist")
+ARMS = ("left", "right")
+
+CONTROL_HZ = 50.0  # the task issue: 50 Hz control over a 2 ms physics step
+SUCCESS_HOLD_S = 0.5  # the top reward must hold this long without interruption
+
+
+class RoboIMIEnv(gym.Env, EzPickle):
+    """Dual-arm RoboIMI manipulation.
+
+    ## Description
+    Two 7-DoF arms with parallel-jaw grippers face each other across a table (left arm at
+    x = -0.7 m, right arm at x = +0.7 m). ``task="peg_socket"``: the right arm picks the
+    red peg, the left arm lifts the blue socket, and the peg goes into the socket until it
+    touches the pin inside. ``task="transfer"``: the right arm lifts the red box and hands it
+    to the left arm. Physics steps at 2 ms; the policy acts at 50 Hz (10 physics steps).
+
+    ## Action Space
+    ``Box(16,)`` float32, absolute position targets, left arm first:
+
+    | index | meaning | unit | range |
+    |---|---|---|---|
+    | 0-6 | left arm joints 1-7 | rad | the joint ranges of the MJCF |
+    | 7 | left gripper opening | - | [0, 1], 1 = open (8 cm) |
+    | 8-14 | right arm joints 1-7 | rad | as above |
+    | 15 | right gripper opening | - | [0, 1] |
+
+    Actions are clipped to the range. A wrong shape or a non-finite value raises ValueError.
+
+    ## Observation Space
+    A dict. ``state``: float32 (16,), the measured joint angles and gripper openings in the
+    action layout. ``images``: dict of uint8 (H, W, 3) frames from ``top``, ``left_wrist``
+    and ``right_wrist`` (``obs_mode`` "pixels" or "all"). ``env_state``: float32 (7 n,),
+    position and (w, x, y, z) quaternion of each object (``obs_mode`` "state" or "all";
+    Peg-in-Socket: red_peg then blue_socket; Transfer: red_box).
+
+    ## Rewards
+    Computed from ``data.contact`` geom pairs matched in either order, once per control step.
+    Peg-in-Socket: additive, at most 5 (see ``PegSocketTask``). Transfer: staged, at most 4
+    (see ``TransferTask``). ``info["reward_terms"]`` holds the terms (or the stage).
+
+    ## Success
+    ``info["is_success"]`` turns True once the maximum reward has held for 0.5 s
+    (25 control steps) without interruption, and stays True for the episode.
+
+    ## Starting State
+    Arms at the ``home`` keyframe, grippers open. Objects lie on the table, long axis along x,
+    centres drawn uniformly from the task's ``placements`` (Peg-in-Socket: peg x in
+    [0.15, 0.30], socket x in [-0.30, -0.15]; Transfer: box x in [0.15, 0.30]; y in
+    [-0.12, 0.12] for all), only from ``reset(seed=...)``'s generator.
+
+    ## Episode End
+    Truncation at the time limit (``max_episode_steps``, 1000 steps = 20 s by default);
+    reaching success does not end the episode. Termination only if the physics diverges,
+    with ``info["physics_error"]`` naming the problem.
+
+    ## Arguments
+    ``task``, ``obs_mode`` ("pixels", "state", "all"), ``image_size`` (int or (H, W)),
+    ``render_mode`` (None or "rgb_array"), ``render_camera`` ("angle", "front", "top", ...),
+    ``render_size`` ((H, W) of ``render()``), ``render_quality`` ("fast": no shadows;
+    "high": shadow-casting key light, about 20x slower on a CPU rasteriser).
+
+    ## Version History
+    * v0: initial release.
+    """
+
+    metadata = {"render_modes": ["rgb_array"], "render_fps": int(CONTROL_HZ)}
+
+    def __init__(
+        self,
+        task: str = "peg_socket",
+        obs_mode: str = "pixels",
+        image_size: int | tuple[int, int] = 256,
+        render_mode: str | None = None,
+        render_camera: str = "angle",
+        render_size: tuple[int, int] = (480, 640),
+        render_quality: str = "fast",
+    ):
+        EzPickle.__init__(
+            self, task, obs_mode, image_size, render_mode, render_camera, render_size,
+            render_quality,
+        )
+        if task not in TASKS:
+            raise ValueError(f"unknown RoboIMI task {task!r}; choose one of {sorted(TASKS)}")
+        if obs_mode not in OBS_MODES:
+            raise ValueError(f"obs_mode must be one of {OBS_MODES}, got {obs_mode!r}")
+        if render_mode not in (None, "rgb_array"):
+            raise ValueError(f"render_mode must be None or 'rgb_array', got {render_mode!r}")
+        height, width = (image_size, image_size) if isinstance(image_size, int) else image_size
+        if height <= 0 or width <= 0:
+            raise ValueError(f"image_size must be positive, got {image_size!r}")
+
+        self.model = mujoco.MjModel.from_xml_path(str(TASKS[task].xml_path()))
+        self.data = mujoco.MjData(self.model)
+        self.task = TASKS[task](self.model)
+        self.instruction = self.task.instruction
+        self.obs_mode = obs_mode
+        self.render_mode = render_mode
+        self.render_camera = render_camera
+        self.control_hz = CONTROL_HZ
+        self.frame_skip = round(1.0 / (CONTROL_HZ * self.model.opt.timestep))
+        self.success_hold_steps = round(SUCCESS_HOLD_S * CONTROL_HZ)
+        self._home = self.model.key("home").id
+        self._renderer = CameraRenderer(self.model, render_quality)
+        self._image_shape = (height, width)
+        self._render_shape = tuple(render_size)
+        for camera in (*CAMERAS, render_camera):
+            self.model.camera(camera)  # raises KeyError naming an unknown camera
+
+        self._joint_qpos_adr = np.array([
+            self.model.jnt_qposadr[self.model.joint(f"{arm}/{joint}").id]
+            for arm in ARMS for joint in ARM_JOINTS
+        ])
+        self._gripper_tendons = np.array([self.model.tendon(f"{arm}/gripper").id for arm in ARMS])
+
+        low, high = self.model.actuator_ctrlrange.T.astype(np.float32)
+        self.action_space = spaces.Box(low=low, high=high, dtype=np.float32)
+        self.observation_space = self._make_observation_space()
+
+        self._hold_steps = 0
+        self._succeeded = False
+
+    # ----------------------------------------------------------------- spaces and observations
+
+    def _make_observation_space(self) -> spaces.Dict:
+        fields: dict[str, spaces.Space] = {
+            "state": spaces.Box(-np.inf, np.inf, shape=(16,), dtype=np.float32)
+        }
+        if self.obs_mode in ("pixels", "all"):
+            image = spaces.Box(0, 255, shape=(*self._image_shape, 3), dtype=np.uint8)
+            fields["images"] = spaces.Dict({camera: image for camera in CAMERAS})
+        if self.obs_mode in ("state", "all"):
+            n = 7 * len(self.task.objects)
+            fields["env_state"] = spaces.Box(-np.inf, np.inf, shape=(n,), dtype=np.float32)
+        return spaces.Dict(fields)
+
+    def robot_state(self) -> np.ndarray:
+        """Measured joint angles and gripper openings, in the action layout, (16,)."""
+        joints = self.data.qpos[self._joint_qpos_adr].reshape(2, 7)
+        grippers = self.data.ten_length[self._gripper_tendons].reshape(2, 1)
+        return np.concatenate([joints, grippers], axis=1).reshape(16).astype(np.float32)
+
+    def object_poses(self) -> np.ndarray:
+        """Position and quaternion of every task object, concatenated, (7 n,)."""
+        poses = [self.task.object_pose(self.data, name) for name in self.task.objects]
+        return np.concatenate(poses).astype(np.float32)
+
+    def _observation(self) -> dict[str, Any]:
+        obs: dict[str, Any] = {"state": self.robot_state()}
+        if "images" in self.observation_space.spaces:
+            obs["images"] = {
+                camera: self._renderer.render(self.data, camera, self._image_shape)
+                for camera in CAMERAS
+            }
+        if "env_state" in self.observation_space.spaces:
+            obs["env_state"] = self.object_poses()
+        return obs
+
+    # ----------------------------------------------------------------------- gymnasium API
+
+    def reset(self, *, seed: int | None = None, options: dict | None = None):
+        super().reset(seed=seed)
+        mujoco.mj_resetDataKeyframe(self.model, self.data, self._home)
+        self.task.place_objects(self.data, self.np_random)
+        mujoco.mj_forward(self.model, self.data)
+        self._hold_steps = 0
+        self._succeeded = False
+        info = {"instruction": self.instruction, "is_success": False}
+        return self._observation(), info
+
+    def validate_action(self, action: Any) -> np.ndarray:
+        """The action as float64 (16,), clipped to the control range; ValueError if malformed."""
+        action = np.asarray(action, dtype=np.float64)
+        if action.shape != self.action_space.shape:
+            raise ValueError(
+                f"action must have shape {self.action_space.shape}, got {action.shape}"
+            )
+        if not np.all(np.isfinite(action)):
+            bad = np.flatnonzero(~np.isfinite(action)).tolist()
+            raise ValueError(f"action has non-finite values at indices {bad}")
+        return np.clip(action, self.action_space.low, self.action_space.high)
+
+    def step(self, action):
+        self.data.ctrl[:] = self.validate_action(action)
+        warnings_before = self.data.warning[mujoco.mjtWarning.mjWARN_BADQACC].number
+        mujoco.mj_step(self.model, self.data, nstep=self.frame_skip)
+        diverged = (
+            self.data.warning[mujoco.mjtWarning.mjWARN_BADQACC].number > warnings_before
+            or not np.all(np.isfinite(self.data.qpos))
+        )
+        if diverged:
+            # MuJoCo has reset the state; report the episode as ended rather than crash.
+            mujoco.mj_resetDataKeyframe(self.model, self.data, self._home)
+            mujoco.mj_forward(self.model, self.data)
+            info = {
+                "physics_error": "simulation diverged (NaN, Inf or huge accelerations)",
+                "is_success": self._succeeded,
+                "reward_terms": {},
+            }
+            return self._observation(), 0.0, True, False, info
+
+        reward, terms = self.task.reward(ContactPairs.from_data(self.data), self.data)
+        self._hold_steps = self._hold_steps + 1 if reward >= self.task.max_reward else 0
+        self._succeeded |= self._hold_steps >= self.success_hold_steps
+        info = {"reward_terms": terms, "is_success": self._succeeded}
+        return self._observation(), reward, False, False, info
+
+    def render(self):
+        if self.render_mode != "rgb_array":
+            return None
+        return self._renderer.render(self.data, self.render_camera, self._render_shape)
+
+    def close(self):
+        self._renderer.close()

@@ -1,0 +1,92 @@
+"""Forward and inverse kinematics of one RoboIMI arm, on MuJoCo's own Jacobians.
+
+The scripted experts plan in Cartesian space (tool-centre-point poses) and drive the
+joint-space environment, so they need IK. We solve it with damped least squares on
+``mj_jacSite`` plus a null-space pull towards a preferred posture, which keeps the redundant
+7-DoF arm on one elbow-up branch (Buss, "Introduction to Inverse Kinematics with Jacobian
+Transpose, Pseudoinverse and Damped Least Squares methods", 2004, section 5).
+A private ``MjData`` is used, so solving never disturbs a running simulation.
+"""
+
+from __future__ import annotations
+
+import mujoco
+import numpy as np
+
+ARM_JOINTS = tuple(f"joint{i}" for i in range(1, 8))
+
+
+def orientation_error(current: np.ndarray, target: np.ndarray) -> np.ndarray:
+    """Rotation vector (3,) taking the ``current`` rotation matrix to ``target`` (world frame)."""
+    quat_current = np.empty(4)
+    quat_target = np.empty(4)
+    mujoco.mju_mat2Quat(quat_current, current.reshape(9))
+    mujoco.mju_mat2Quat(quat_target, target.reshape(9))
+    error_local = np.empty(3)
+    # mju_subQuat gives the rotation in the frame of `current`; rotate it into the world frame.
+    mujoco.mju_subQuat(error_local, quat_target, quat_current)
+    return current @ error_local
+
+
+class ArmKinematics:
+    """FK/IK of the arm named ``arm`` ("left" or "right") of a RoboIMI model."""
+
+    def __init__(self, model: mujoco.MjModel, arm: str, damping: float = 1e-2):
+        self.model = model
+        self.data = mujoco.MjData(model)
+        joint_ids = [model.joint(f"{arm}/{name}").id for name in ARM_JOINTS]
+        self.qpos_adr = np.array([model.jnt_qposadr[j] for j in joint_ids])
+        self.dof_adr = np.array([model.jnt_dofadr[j] for j in joint_ids])
+        self.lower = model.jnt_range[joint_ids, 0].copy()
+        self.upper = model.jnt_range[joint_ids, 1].copy()
+        self.site_id = model.site(f"{arm}/tcp").id
+        self.damping = damping
+        self._jacp = np.zeros((3, model.nv))
+        self._jacr = np.zeros((3, model.nv))
+
+    def forward(self, q: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """Tool-centre-point position (3,) and rotation matrix (3, 3) at joint angles ``q`` (7,)."""
+        self.data.qpos[self.qpos_adr] = q
+        mujoco.mj_kinematics(self.model, self.data)
+        return (
+            self.data.site_xpos[self.site_id].copy(),
+            self.data.site_xmat[self.site_id].reshape(3, 3).copy(),
+        )
+
+    def solve(
+        self,
+        q_init: np.ndarray,
+        target_pos: np.ndarray,
+        target_rot: np.ndarray,
+        posture: np.ndarray | None = None,
+        iterations: int = 30,
+        tolerance: float = 1e-5,
+        posture_gain: float = 0.05,
+        max_step: float = 0.2,
+    ) -> np.ndarray:
+        """Joint angles (7,) that put the tool centre point at ``target_pos`` with ``target_rot``.
+
+        Starts from ``q_init`` (warm start: the previous solution along a trajectory) and stops
+        when the pose error norm falls below ``tolerance`` (metres plus radians). The result is
+        within the joint limits; an unreachable target returns the closest pose found.
+        """
+        q = np.array(q_init, dtype=float)
+        for _ in range(iterations):
+            pos, rot = self.forward(q)
+            error = np.concatenate([target_pos - pos, orientation_error(rot, target_rot)])  # (6,)
+            if np.linalg.norm(error) < tolerance:
+                break
+            mujoco.mj_comPos(self.model, self.data)
+            mujoco.mj_jacSite(self.model, self.data, self._jacp, self._jacr, self.site_id)
+            jac = np.vstack([self._jacp[:, self.dof_adr], self._jacr[:, self.dof_adr]])  # (6, 7)
+            jjt = jac @ jac.T + (self.damping**2) * np.eye(6)
+            pinv = jac.T @ np.linalg.solve(jjt, np.eye(6))  # (7, 6)
+            step = pinv @ error
+            if posture is not None:
+                null = np.eye(7) - pinv @ jac
+                step += null @ (posture_gain * (posture - q))
+            norm = np.linalg.norm(step)
+            if norm > max_step:
+                step *= max_step / norm
+            q = np.clip(q + step, self.lower, self.upper)
+        return q

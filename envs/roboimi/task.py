@@ -1,0 +1,106 @@
+"""What a RoboIMI task defines: its scene, its objects, their random placement and its reward."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from pathlib import Path
+
+import mujoco
+import numpy as np
+
+from .contacts import ContactPairs, geom_ids, geoms_of_body
+
+ASSETS = Path(__file__).parent / "assets"
+
+# An object counts as airborne once it is at least 1 cm above its resting height and touches
+# neither the table nor the floor. The height margin keeps an object that is only pressed or
+# tilted on the table from counting; the contact test keeps one that fell off the table from
+# counting.
+LIFT_MARGIN = 0.01  # metres
+
+
+@dataclass(frozen=True)
+class PlacementRange:
+    """Uniform range of an object's initial (x, y) centre on the table, in metres."""
+
+    x: tuple[float, float]
+    y: tuple[float, float]
+
+    def sample(self, rng: np.random.Generator) -> np.ndarray:
+        return np.array([rng.uniform(*self.x), rng.uniform(*self.y)])
+
+
+class GripperGeoms:
+    """Geom ids of one arm's gripper: the whole hand, and each finger pad."""
+
+    def __init__(self, model: mujoco.MjModel, arm: str):
+        self.hand = geoms_of_body(model, f"{arm}/gripper")
+        self.pad_a = geom_ids(model, f"{arm}/finger_a_pad")
+        self.pad_b = geom_ids(model, f"{arm}/finger_b_pad")
+
+    def touches(self, contacts: ContactPairs, target: frozenset[int]) -> bool:
+        """Any part of the hand touches ``target``: a contact, not necessarily a grasp."""
+        return contacts.touching(self.hand, target)
+
+    def grasps(self, contacts: ContactPairs, target: frozenset[int]) -> bool:
+        """Both finger pads touch ``target``: a grasp. A brush of one finger is not one."""
+        return contacts.touching(self.pad_a, target) and contacts.touching(self.pad_b, target)
+
+
+class Task:
+    """Base class of a RoboIMI task.
+
+    A task names its MJCF file and its free objects, draws their initial placement from the
+    environment's generator, and computes the per-step reward from the contacts.
+    Subclasses set the class attributes and implement ``reward``.
+    """
+
+    name: str
+    xml_file: str
+    instruction: str
+    max_reward: float
+    objects: tuple[str, ...]  # bodies with a free joint, in env_state order
+    placements: dict[str, PlacementRange]
+
+    def __init__(self, model: mujoco.MjModel):
+        self.model = model
+        self.left = GripperGeoms(model, "left")
+        self.right = GripperGeoms(model, "right")
+        self.support = geom_ids(model, "table", "floor")
+        self.object_geoms = {name: geoms_of_body(model, name) for name in self.objects}
+        self._qpos_adr = {
+            name: model.jnt_qposadr[model.body(name).jntadr[0]] for name in self.objects
+        }
+        # Resting centre height: the height the object is given in the MJCF (lying on the table).
+        self._rest_height = {name: float(model.body(name).pos[2]) for name in self.objects}
+
+    @classmethod
+    def xml_path(cls) -> Path:
+        return ASSETS / cls.xml_file
+
+    def place_objects(self, data: mujoco.MjData, rng: np.random.Generator) -> None:
+        """Put every object at a random position on the table (upright, long axis along x)."""
+        for name in self.objects:
+            adr = self._qpos_adr[name]
+            data.qpos[adr : adr + 2] = self.placements[name].sample(rng)
+            data.qpos[adr + 2] = self._rest_height[name]
+            data.qpos[adr + 3 : adr + 7] = (1.0, 0.0, 0.0, 0.0)
+
+    def object_pose(self, data: mujoco.MjData, name: str) -> np.ndarray:
+        """Position and quaternion (w, x, y, z) of object ``name``, (7,)."""
+        adr = self._qpos_adr[name]
+        return data.qpos[adr : adr + 7]
+
+    def lift(self, data: mujoco.MjData, name: str) -> float:
+        """Height of the object's centre above its resting height, in metres."""
+        return float(data.qpos[self._qpos_adr[name] + 2]) - self._rest_height[name]
+
+    def airborne(self, contacts: ContactPairs, data: mujoco.MjData, name: str) -> bool:
+        """The object is off the table: raised by LIFT_MARGIN and touching no support."""
+        return self.lift(data, name) > LIFT_MARGIN and not contacts.touching(
+            self.object_geoms[name], self.support
+        )
+
+    def reward(self, contacts: ContactPairs, data: mujoco.MjData) -> tuple[float, dict[str, int]]:
+        """Per-step reward and its terms (or stage) for the current state."""
+        raise NotImplementedError

@@ -1,0 +1,1 @@
+"""Policies of reactvla-bench: the protocol and one subpackage per policy."""
