@@ -5,7 +5,11 @@ Importing the package registers its environments with Gymnasium, so
 ``gym.make("reactvla_bench:RoboIMI-PegSocket-v0")`` works with no import at all.
 """
 
-from .registry import register_envs
+from .envs.headless import use_egl_when_headless
+
+use_egl_when_headless()
+
+from .registry import register_envs  # noqa: E402 (after the GL choice)
 
 __version__ = "0.1.0"
 

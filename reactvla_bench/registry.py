@@ -30,3 +30,13 @@ def register_envs() -> None:
 def env_ids() -> list[str]:
     """The environment ids this package registers."""
     return list(ROBOIMI_ENVS)
+
+
+def make_expert_for(env_id: str):
+    """The scripted expert of a registered environment (RoboIMI tasks have one)."""
+    spec = gym.spec(env_id)
+    if spec.entry_point != ROBOIMI_ENTRY_POINT:
+        raise ValueError(f"environment {env_id!r} has no scripted expert")
+    from .envs.roboimi.experts import make_expert
+
+    return make_expert(spec.kwargs["task"])

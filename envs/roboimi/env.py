@@ -23,6 +23,10 @@ CAMERAS = ("top", "left_wrist", "right_wrist")
 ARMS = ("left", "right")
 
 CONTROL_HZ = 50.0  # the task issue: 50 Hz control over a 2 ms physics step
+_INSTABILITY_WARNINGS = (
+    mujoco.mjtWarning.mjWARN_BADQPOS, mujoco.mjtWarning.mjWARN_BADQVEL,
+    mujoco.mjtWarning.mjWARN_BADQACC,
+)
 SUCCESS_HOLD_S = 0.5  # the top reward must hold this long without interruption
 
 
@@ -144,15 +148,20 @@ class RoboIMIEnv(gym.Env, EzPickle):
     # ----------------------------------------------------------------- spaces and observations
 
     def _make_observation_space(self) -> spaces.Dict:
+        # Bounds: the control range widened by a margin for soft joint limits and contact
+        # penetration; object positions within the 10 m around the table, unit quaternions.
+        margin = np.tile([0.1] * 7 + [0.05], 2)
         fields: dict[str, spaces.Space] = {
-            "state": spaces.Box(-np.inf, np.inf, shape=(16,), dtype=np.float32)
+            "state": spaces.Box((self.action_space.low - margin).astype(np.float32),
+                                (self.action_space.high + margin).astype(np.float32),
+                                dtype=np.float32)
         }
         if self.obs_mode in ("pixels", "all"):
             image = spaces.Box(0, 255, shape=(*self._image_shape, 3), dtype=np.uint8)
             fields["images"] = spaces.Dict({camera: image for camera in CAMERAS})
         if self.obs_mode in ("state", "all"):
-            n = 7 * len(self.task.objects)
-            fields["env_state"] = spaces.Box(-np.inf, np.inf, shape=(n,), dtype=np.float32)
+            bound = np.tile([10.0] * 3 + [1.0] * 4, len(self.task.objects)).astype(np.float32)
+            fields["env_state"] = spaces.Box(-bound, bound, dtype=np.float32)
         return spaces.Dict(fields)
 
     def robot_state(self) -> np.ndarray:
@@ -203,11 +212,10 @@ class RoboIMIEnv(gym.Env, EzPickle):
 
     def step(self, action):
         self.data.ctrl[:] = self.validate_action(action)
-        warnings_before = self.data.warning[mujoco.mjtWarning.mjWARN_BADQACC].number
+        warnings_before = self._instability_warnings()
         mujoco.mj_step(self.model, self.data, nstep=self.frame_skip)
-        diverged = (
-            self.data.warning[mujoco.mjtWarning.mjWARN_BADQACC].number > warnings_before
-            or not np.all(np.isfinite(self.data.qpos))
+        diverged = self._instability_warnings() > warnings_before or not np.all(
+            np.isfinite(self.data.qpos)
         )
         if diverged:
             # MuJoCo has reset the state; report the episode as ended rather than crash.
@@ -225,6 +233,10 @@ class RoboIMIEnv(gym.Env, EzPickle):
         self._succeeded |= self._hold_steps >= self.success_hold_steps
         info = {"reward_terms": terms, "is_success": self._succeeded}
         return self._observation(), reward, False, False, info
+
+    def _instability_warnings(self) -> int:
+        """How often MuJoCo has found NaN, Inf or huge values in qpos, qvel or qacc."""
+        return sum(int(self.data.warning[kind].number) for kind in _INSTABILITY_WARNINGS)
 
     def render(self):
         if self.render_mode != "rgb_array":

@@ -122,7 +122,7 @@ class ScriptedExpert:
         if not self._command:
             self._command = dict(tcp)
         poses = np.asarray(obs["env_state"], dtype=float).reshape(len(self.objects), 7)
-        scene = Scene(dict(zip(self.objects, poses)), tcp, dict(self._command))
+        scene = Scene(dict(zip(self.objects, poses, strict=True)), tcp, dict(self._command))
         self._phase = index
         self._phase_start_step = self._step
         self._start = dict(self._command)

@@ -16,13 +16,22 @@ import numpy as np
 
 RENDER_QUALITIES = ("fast", "high")
 _LIVE: weakref.WeakSet[CameraRenderer] = weakref.WeakSet()
+_exit_hook_registered = False
 
 
-@atexit.register
 def _close_all() -> None:
     """Free contexts that were never closed, before the interpreter tears EGL down."""
     for renderer in list(_LIVE):
         renderer.close()
+
+
+def _register_exit_hook() -> None:
+    # atexit runs its hooks last-registered first. MuJoCo's EGL module registers its own
+    # display teardown when the first context is made, so ours must come after that.
+    global _exit_hook_registered
+    if not _exit_hook_registered:
+        atexit.register(_close_all)
+        _exit_hook_registered = True
 
 
 class CameraRenderer:
@@ -49,6 +58,7 @@ class CameraRenderer:
             self.model.vis.global_.offheight = max(self.model.vis.global_.offheight, height)
             self.model.vis.global_.offwidth = max(self.model.vis.global_.offwidth, width)
             renderer = mujoco.Renderer(self.model, height=height, width=width)
+            _register_exit_hook()
             high = self.quality == "high"
             renderer.scene.flags[mujoco.mjtRndFlag.mjRND_SHADOW] = high
             renderer.scene.flags[mujoco.mjtRndFlag.mjRND_REFLECTION] = high

@@ -1,0 +1,68 @@
+"""Success rate and cumulative reward of the RoboIMI scripted experts over seeds 0..N-1.
+
+    python benchmarks/roboimi_experts.py --episodes 100
+
+Runs each task's expert in ``obs_mode="state"`` for the full 1000-step horizon and prints,
+per task, the number of successful episodes, the mean cumulative reward and the seeds that
+failed. The target (the RoboIMI issue) is at least 95 successes of 100 on each task.
+"""
+
+from __future__ import annotations
+
+import argparse
+import platform
+import statistics
+import time
+from datetime import datetime, timezone
+
+import gymnasium as gym
+import mujoco
+from reactvla_bench.envs.roboimi.experts import make_expert
+
+import reactvla_bench
+
+TASKS = {"RoboIMI-PegSocket-v0": "peg_socket", "RoboIMI-Transfer-v0": "transfer"}
+
+
+def run_expert(env_id: str, seeds: range) -> tuple[list[bool], list[float]]:
+    env = gym.make(env_id, obs_mode="state")
+    expert = make_expert(TASKS[env_id])
+    successes, returns = [], []
+    for seed in seeds:
+        obs, _ = env.reset(seed=seed)
+        expert.reset()
+        total, done, info = 0.0, False, {}
+        while not done:
+            obs, reward, terminated, truncated, info = env.step(expert.act(obs))
+            total += reward
+            done = terminated or truncated
+        successes.append(bool(info["is_success"]))
+        returns.append(total)
+    env.close()
+    return successes, returns
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--episodes", type=int, default=100, help="seeds 0..episodes-1")
+    parser.add_argument("--env", choices=sorted(TASKS), action="append",
+                        help="environment id (repeatable; default: both)")
+    args = parser.parse_args()
+    seeds = range(args.episodes)
+    print(f"# RoboIMI scripted experts, seeds 0..{args.episodes - 1}")
+    print(f"# {datetime.now(timezone.utc):%Y-%m-%d %H:%M} UTC, {platform.node()}, "
+          f"{platform.processor() or platform.machine()}, reactvla-bench "
+          f"{reactvla_bench.__version__}, mujoco {mujoco.__version__}")
+    print("| env | successes | mean cumulative reward | std | failed seeds | wall s |")
+    print("|---|---|---|---|---|---|")
+    for env_id in args.env or sorted(TASKS):
+        start = time.perf_counter()
+        successes, returns = run_expert(env_id, seeds)
+        failed = [seed for seed, ok in zip(seeds, successes, strict=True) if not ok]
+        print(f"| {env_id} | {sum(successes)}/{len(seeds)} | {statistics.mean(returns):.1f} | "
+              f"{statistics.pstdev(returns):.1f} | {failed or '-'} | "
+              f"{time.perf_counter() - start:.0f} |", flush=True)
+
+
+if __name__ == "__main__":
+    main()
