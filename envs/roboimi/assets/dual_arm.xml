@@ -32,7 +32,7 @@
 
     <!-- Cameras. top: the global third-person view the policies see. angle and front:
          presentation views for videos. -->
-    <camera name="top" pos="0 -0.75 1.3" xyaxes="1 0 0 0 1 0.55" fovy="58"/>
+    <camera name="top" pos="0 -0.7 1.2" xyaxes="1 0 0 0 1 0.6" fovy="50"/>
     <camera name="angle" pos="0.9 -1.1 0.9" xyaxes="0.77 0.64 0 -0.3 0.36 0.88" fovy="50"/>
     <camera name="front" pos="0 -1.5 0.45" xyaxes="1 0 0 0 0.25 1" fovy="45"/>
 
@@ -79,7 +79,7 @@
                             pos="0 0 0.02"/>
                       <!-- Tool centre point: between the pads, 7.5 cm from the flange. -->
                       <site name="left/tcp" pos="0 0 0.075" size="0.004" rgba="1 0 0 0" group="4"/>
-                      <camera name="left_wrist" pos="0.05 0 0" xyaxes="0 -1 0 -1 0 -0.35"
+                      <camera name="left_wrist" pos="0.045 0 0.045" xyaxes="0 -1 0 -1 0 -0.35"
                               fovy="75"/>
                       <body name="left/finger_a" pos="0 0 0.04" gravcomp="1">
                         <joint name="left/finger_a" class="finger" axis="0 1 0"/>
@@ -150,7 +150,7 @@
                             pos="0 0 0.02"/>
                       <!-- Tool centre point: between the pads, 7.5 cm from the flange. -->
                       <site name="right/tcp" pos="0 0 0.075" size="0.004" rgba="1 0 0 0" group="4"/>
-                      <camera name="right_wrist" pos="0.05 0 0" xyaxes="0 -1 0 -1 0 -0.35"
+                      <camera name="right_wrist" pos="0.045 0 0.045" xyaxes="0 -1 0 -1 0 -0.35"
                               fovy="75"/>
                       <body name="right/finger_a" pos="0 0 0.04" gravcomp="1">
                         <joint name="right/finger_a" class="finger" axis="0 1 0"/>

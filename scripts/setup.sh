@@ -1,0 +1,19 @@
+#!/usr/bin/env bash
+# Sets up a fresh Debian/Ubuntu machine for reactvla-bench: the Mesa EGL/GL libraries MuJoCo
+# needs to render headless on the CPU, then the package with its test dependencies.
+# Usage: bash scripts/setup.sh   (from the repository root; uses sudo when not root)
+set -euo pipefail
+cd "$(dirname "$0")/.."
+
+SUDO=""
+if [ "$(id -u)" -ne 0 ]; then SUDO="sudo"; fi
+export DEBIAN_FRONTEND=noninteractive
+$SUDO apt-get update -qq
+# libegl1 + libegl-mesa0: the EGL loader and Mesa's driver; libgl1-mesa-dri: llvmpipe, the CPU
+# rasteriser; libgl1/libgles2: the GL entry points PyOpenGL loads.
+$SUDO apt-get install -y -qq --no-install-recommends \
+  libegl1 libegl-mesa0 libgl1 libgl1-mesa-dri libgles2 >/dev/null
+
+python -m pip install --quiet --upgrade pip
+python -m pip install --quiet -e ".[dev]"
+echo "reactvla-bench installed: $(python -c 'import reactvla_bench as r; print(r.__version__)')"
