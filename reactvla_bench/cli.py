@@ -11,6 +11,7 @@ import ast
 import difflib
 import sys
 from collections.abc import Sequence
+from pathlib import Path
 
 import gymnasium as gym
 
@@ -54,10 +55,15 @@ def parse_key_values(items: Sequence[str] | None, option: str) -> dict:
 
 
 def cmd_list(args: argparse.Namespace) -> int:
+    from .registry import policy_names
+
     print("environments:")
     for env_id in env_ids():
         spec = gym.spec(env_id)
         print(f"  {env_id:28s} horizon {spec.max_episode_steps} steps, {spec.kwargs}")
+    print("policies:")
+    for name in policy_names():
+        print(f"  {name}")
     return 0
 
 
@@ -80,6 +86,74 @@ def cmd_collect(args: argparse.Namespace) -> int:
     print(f"kept {result.kept} of {result.attempted} episodes (seeds {args.seed}.."
           f"{args.seed + result.attempted - 1}) in {result.path}")
     return 0 if result.kept == args.episodes else 1
+
+
+def cmd_run(args: argparse.Namespace) -> int:
+    import time
+
+    from tqdm import tqdm
+
+    from .evaluate import RunConfig, SetupError, evaluate
+    from .harness import Timing
+    from .registry import UnknownPolicyError, policy_factory
+    from .summary import aggregate, summary_table
+
+    env_id = check_env_id(args.env)
+    try:
+        policy_factory(args.policy)
+    except UnknownPolicyError as error:
+        raise UsageError(str(error)) from None
+    if args.checkpoint is not None and not Path(args.checkpoint).exists():
+        raise UsageError(f"checkpoint {args.checkpoint!r} does not exist")
+    try:
+        config = RunConfig(
+            policy=args.policy, env_id=env_id, out=args.out, checkpoint=args.checkpoint,
+            episodes=args.episodes, seed=args.seed, workers=args.workers, device=args.device,
+            max_steps=args.max_steps,
+            timing=Timing(mode=args.timing, latency_ms=args.latency_ms,
+                          continue_chunk=args.continue_chunk, warmup_calls=args.warmup_calls),
+            env_kwargs=parse_key_values(args.env_kwargs, "--env-kwargs"),
+            policy_kwargs=parse_key_values(args.policy_kwargs, "--policy-kwargs"),
+            video_dir=args.video, rerun_dir=args.record_rerun,
+            record_episodes=args.record_episodes,
+        )
+    except ValueError as error:
+        raise UsageError(str(error)) from None
+    if args.latency_ms is not None and args.timing != "simulated":
+        raise UsageError("--latency-ms applies to --timing simulated only")
+
+    bar = tqdm(total=config.episodes, desc=f"{config.policy} on {env_id}", unit="ep")
+    rewards: list[float] = []
+    successes: list[int] = []
+
+    def on_row(row: dict) -> None:
+        rewards.append(float(row["cumulative_reward"]))
+        successes.append(int(row["success"]))
+        bar.update(1)
+        bar.set_postfix(reward=f"{sum(rewards) / len(rewards):.1f}",
+                        success=f"{sum(successes) / len(successes):.0%}")
+
+    started = time.perf_counter()
+    try:
+        report = evaluate(config, on_row=on_row, on_plan=lambda done: bar.update(done))
+    except SetupError as error:
+        bar.close()
+        raise UsageError(str(error)) from None
+    except ValueError as error:  # e.g. a results file of another format
+        bar.close()
+        raise UsageError(str(error)) from None
+    bar.close()
+    elapsed = time.perf_counter() - started
+    print(summary_table(aggregate(report.rows)))
+    already = len(report.rows) - report.played
+    print(f"{report.played} episodes played in {elapsed:.1f} s with {config.workers} "
+          f"worker(s){f', {already} already in the file' if already else ''}; "
+          f"results: {config.out}")
+    if report.interrupted:
+        print("interrupted: every finished episode is saved; run again to resume",
+              file=sys.stderr)
+        return 130
+    return 0
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -106,6 +180,35 @@ def build_parser() -> argparse.ArgumentParser:
     record.add_argument("--env-kwargs", nargs="*", metavar="KEY=VALUE",
                         help="extra gym.make arguments, e.g. render_quality=high")
     record.set_defaults(func=cmd_collect)
+
+    run = commands.add_parser("run", help="evaluate a policy on an env for N seeded episodes")
+    run.add_argument("--policy", required=True, help="registered name or module:factory")
+    run.add_argument("--env", required=True, help="environment id")
+    run.add_argument("--checkpoint", default=None, help="path the policy loads from")
+    run.add_argument("--episodes", type=int, default=100)
+    run.add_argument("--seed", type=int, default=0, help="episode i uses seed SEED + i")
+    run.add_argument("--workers", type=int, default=1, help="parallel processes")
+    run.add_argument("--out", default="results.csv", help="result CSV (resumed if present)")
+    run.add_argument("--device", default="cpu", help="device for the policy (cpu, cuda, ...)")
+    run.add_argument("--max-steps", type=int, default=None,
+                     help="episode length in control steps (default: the env's horizon)")
+    run.add_argument("--timing", choices=["sync", "simulated"], default="sync",
+                     help="sync: the simulation waits for the policy; simulated: it does not")
+    run.add_argument("--latency-ms", type=float, default=None,
+                     help="simulated timing: a fixed latency (default: the measured one)")
+    run.add_argument("--continue-chunk", action="store_true",
+                     help="simulated timing: keep executing the previous chunk while inferring")
+    run.add_argument("--warmup-calls", type=int, default=3,
+                     help="inference calls per episode left out of the latency statistics")
+    run.add_argument("--video", metavar="DIR", default=None, help="write an MP4 per episode")
+    run.add_argument("--record-rerun", metavar="DIR", default=None,
+                     help="write a rerun .rrd per episode")
+    run.add_argument("--record-episodes", type=int, default=None, metavar="K",
+                     help="record only the first K episodes")
+    run.add_argument("--env-kwargs", nargs="*", metavar="KEY=VALUE", help="gym.make arguments")
+    run.add_argument("--policy-kwargs", nargs="*", metavar="KEY=VALUE",
+                     help="policy overrides")
+    run.set_defaults(func=cmd_run)
     return parser
 
 

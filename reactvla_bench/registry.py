@@ -1,8 +1,26 @@
-"""Registration of the benchmark's environments with Gymnasium."""
+"""The registries: environments (Gymnasium's) and policies (entry points).
+
+Policies register under the entry-point group ``reactvla_bench.policies``: the entry
+point's name is the policy name, its object a factory called as
+``factory(checkpoint=None, **overrides)`` that returns a policy. A package outside this repo
+adds ``--policy mine`` with one line of its own ``pyproject.toml``::
+
+    [project.entry-points."reactvla_bench.policies"]
+    mine = "my_package.policy:MyPolicy"
+
+``--policy my_package.policy:MyPolicy`` also works without any registration.
+"""
 
 from __future__ import annotations
 
+import importlib
+from collections.abc import Callable
+from importlib.metadata import entry_points
+from typing import Any
+
 import gymnasium as gym
+
+POLICY_GROUP = "reactvla_bench.policies"
 
 ROBOIMI_ENTRY_POINT = "reactvla_bench.envs.roboimi.env:RoboIMIEnv"
 ROBOIMI_HORIZON = 1000  # 20 s at 50 Hz (the task issue); override with max_episode_steps=
@@ -40,3 +58,51 @@ def make_expert_for(env_id: str):
     from .envs.roboimi.experts import make_expert
 
     return make_expert(spec.kwargs["task"])
+
+
+class UnknownPolicyError(ValueError):
+    """No policy is registered under the requested name."""
+
+
+_runtime_policies: dict[str, Callable[..., Any]] = {}
+
+
+def register_policy(name: str, factory: Callable[..., Any]) -> None:
+    """Register ``factory`` under ``name`` for this process (entry points cover the rest)."""
+    _runtime_policies[name] = factory
+
+
+def _entry_points() -> dict[str, Any]:
+    return {ep.name: ep for ep in entry_points(group=POLICY_GROUP)}
+
+
+def policy_names() -> list[str]:
+    """Every policy name known: installed entry points and runtime registrations."""
+    return sorted(set(_entry_points()) | set(_runtime_policies))
+
+
+def policy_factory(name: str) -> Callable[..., Any]:
+    """The factory of policy ``name``, or of ``module:attribute``."""
+    if name in _runtime_policies:
+        return _runtime_policies[name]
+    points = _entry_points()
+    if name in points:
+        return points[name].load()
+    if ":" in name:
+        module, _, attribute = name.partition(":")
+        try:
+            return getattr(importlib.import_module(module), attribute)
+        except (ImportError, AttributeError) as error:
+            raise UnknownPolicyError(f"cannot load policy {name!r}: {error}") from None
+    import difflib
+
+    match = difflib.get_close_matches(name, policy_names(), n=1, cutoff=0.4)
+    hint = f" (did you mean {match[0]!r}?)" if match else ""
+    raise UnknownPolicyError(
+        f"unknown policy {name!r}{hint}; registered: {', '.join(policy_names())}"
+    )
+
+
+def make_policy(name: str, checkpoint: str | None = None, **overrides: Any):
+    """Build policy ``name`` from ``checkpoint`` with hyperparameter ``overrides``."""
+    return policy_factory(name)(checkpoint=checkpoint, **overrides)

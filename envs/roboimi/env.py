@@ -198,6 +198,10 @@ class RoboIMIEnv(gym.Env, EzPickle):
         info = {"instruction": self.instruction, "is_success": False}
         return self._observation(), info
 
+    def hold_action(self) -> np.ndarray:
+        """The action that keeps the current commands: what the robot does while it waits."""
+        return self.data.ctrl.astype(np.float32)
+
     def validate_action(self, action: Any) -> np.ndarray:
         """The action as float64 (16,), clipped to the control range; ValueError if malformed."""
         action = np.asarray(action, dtype=np.float64)

@@ -1,0 +1,135 @@
+"""Reference policies: the envs' scripted experts, uniform random, hold and HDF5 replay.
+
+Each class is its own factory: ``Class(checkpoint=None, **overrides)`` returns the policy,
+which is what the ``reactvla_bench.policies`` entry points name.
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+
+from ..base import TaskSpec
+
+
+def _no_checkpoint(name: str, checkpoint: str | None) -> None:
+    if checkpoint is not None:
+        raise ValueError(f"policy {name!r} takes no checkpoint, got {checkpoint!r}")
+
+
+class ScriptedPolicy:
+    """The environment's scripted expert (RoboIMI's IK experts), ``chunk`` steps per call.
+
+    With ``chunk > 1`` the expert plans that many steps ahead from one observation, like a
+    chunking policy; its phase targets are read from the observation at phase boundaries,
+    so a chunk that spans a boundary uses the slightly older observation.
+    """
+
+    required_obs = ("state", "env_state")
+
+    def __init__(self, checkpoint: str | None = None, chunk: int = 1):
+        _no_checkpoint("scripted", checkpoint)
+        if chunk < 1:
+            raise ValueError(f"chunk must be at least 1, got {chunk}")
+        self.chunk = chunk
+        self._experts: dict[str, object] = {}
+        self._expert = None
+
+    def reset(self, task: TaskSpec) -> None:
+        from reactvla_bench.registry import make_expert_for
+
+        if task.env_id not in self._experts:
+            self._experts[task.env_id] = make_expert_for(task.env_id)
+        self._expert = self._experts[task.env_id]
+        self._expert.reset(task)
+
+    def infer(self, obs: dict) -> np.ndarray:
+        return np.stack([self._expert.act(obs) for _ in range(self.chunk)])
+
+
+class RandomPolicy:
+    """Uniform random actions over the action space, seeded by the episode's seed."""
+
+    required_obs = ("state",)
+
+    def __init__(self, checkpoint: str | None = None, chunk: int = 1, seed: int = 0):
+        _no_checkpoint("random", checkpoint)
+        self.chunk = chunk
+        self.seed = seed
+        self._space = None
+        self._rng = np.random.default_rng(seed)
+
+    def reset(self, task: TaskSpec) -> None:
+        self._space = task.action_space
+        episode_seed = task.seed if task.seed is not None else 0
+        self._rng = np.random.default_rng([self.seed, episode_seed])
+
+    def infer(self, obs: dict) -> np.ndarray:
+        low, high = self._space.low, self._space.high
+        return self._rng.uniform(low, high, size=(self.chunk, *low.shape)).astype(np.float32)
+
+
+class HoldPolicy:
+    """Commands the current joint state, so the robot holds still: the cheapest possible
+    policy, which makes the harness's own overhead measurable. Where the state is not in
+    the action layout (delta-pose envs), it sends the zero action."""
+
+    required_obs = ("state",)
+
+    def __init__(self, checkpoint: str | None = None):
+        _no_checkpoint("hold", checkpoint)
+        self._space = None
+
+    def reset(self, task: TaskSpec) -> None:
+        self._space = task.action_space
+
+    def infer(self, obs: dict) -> np.ndarray:
+        state = np.asarray(obs["state"], dtype=np.float32)
+        if state.shape == self._space.shape:
+            action = np.clip(state, self._space.low, self._space.high)
+        else:
+            action = np.zeros(self._space.shape, dtype=np.float32)
+        return action[None]
+
+
+class ReplayPolicy:
+    """Replays the recorded actions of the demo whose seed is the episode's seed.
+
+    ``checkpoint`` is an HDF5 file of ``reactvla-bench collect``. Running with the seeds the
+    demos were recorded with reproduces them (the env is deterministic); past the end of a
+    demo the last action is repeated.
+    """
+
+    required_obs = ("state",)
+
+    def __init__(self, checkpoint: str | None = None):
+        if checkpoint is None:
+            raise ValueError("policy 'replay' needs --checkpoint DEMOS.hdf5")
+        if not Path(checkpoint).is_file():
+            raise FileNotFoundError(f"replay checkpoint {checkpoint!r} is not a file")
+        import h5py
+
+        self.path = checkpoint
+        with h5py.File(checkpoint, "r") as file:
+            self._demo_by_seed = {
+                int(group.attrs["seed"]): name for name, group in file["data"].items()
+            }
+        self._actions = np.zeros((0, 0), dtype=np.float32)
+        self._cursor = 0
+
+    def reset(self, task: TaskSpec) -> None:
+        import h5py
+
+        name = self._demo_by_seed.get(task.seed)
+        if name is None:
+            raise KeyError(f"no demo with seed {task.seed} in {self.path} "
+                           f"(seeds: {sorted(self._demo_by_seed)[:10]}...)")
+        with h5py.File(self.path, "r") as file:
+            self._actions = file["data"][name]["actions"][()].astype(np.float32)
+        self._cursor = 0
+
+    def infer(self, obs: dict) -> np.ndarray:
+        index = min(self._cursor, len(self._actions) - 1)
+        self._cursor += 1
+        return self._actions[index][None]

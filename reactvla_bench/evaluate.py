@@ -1,0 +1,303 @@
+"""``reactvla-bench run``: seeded episodes of a policy on an env, in one or many processes.
+
+Episode ``i`` always uses seed ``seed + i``, whichever worker plays it, so results do not
+depend on the number of workers. Rows are written by this (the parent) process as episodes
+finish; a rerun with the same ``out`` skips what is already there.
+"""
+
+from __future__ import annotations
+
+import inspect
+import json
+import multiprocessing as mp
+import queue as queue_module
+import signal
+from collections.abc import Callable, Iterator
+from dataclasses import dataclass, field
+from datetime import datetime, timezone
+from typing import Any
+
+import gymnasium as gym
+
+from .harness import EpisodeOutcome, Timing, run_episode
+from .policies.base import obs_mode_for, required_obs
+from .registry import make_policy
+from .results import ResultsFile, checkpoint_digest, provenance, resume_key
+from .stats import percentiles_ms
+
+
+@dataclass(frozen=True)
+class RunConfig:
+    """Everything one ``run`` needs; picklable, so workers rebuild env and policy from it."""
+
+    policy: str
+    env_id: str
+    out: str
+    checkpoint: str | None = None
+    episodes: int = 100
+    seed: int = 0
+    workers: int = 1
+    device: str = "cpu"
+    max_steps: int | None = None
+    timing: Timing = field(default_factory=Timing)
+    env_kwargs: dict[str, Any] = field(default_factory=dict)
+    policy_kwargs: dict[str, Any] = field(default_factory=dict)
+    video_dir: str | None = None
+    record_episodes: int | None = None  # record video/rerun of the first K episodes; None: all
+    rerun_dir: str | None = None
+
+    def __post_init__(self):
+        if self.episodes < 1:
+            raise ValueError(f"--episodes must be at least 1, got {self.episodes}")
+        if self.workers < 1:
+            raise ValueError(f"--workers must be at least 1, got {self.workers}")
+        if self.max_steps is not None and self.max_steps < 1:
+            raise ValueError(f"--max-steps must be at least 1, got {self.max_steps}")
+
+
+class SetupError(Exception):
+    """The env or the policy cannot be built from the configuration."""
+
+
+# ----------------------------------------------------------------------- building the parts
+
+def build_policy(config: RunConfig) -> Any:
+    from .registry import policy_factory
+
+    factory = policy_factory(config.policy)
+    kwargs = dict(config.policy_kwargs)
+    try:
+        accepts_device = "device" in inspect.signature(factory).parameters
+    except (TypeError, ValueError):
+        accepts_device = False
+    if accepts_device and "device" not in kwargs:
+        kwargs["device"] = config.device
+    try:
+        return make_policy(config.policy, checkpoint=config.checkpoint, **kwargs)
+    except Exception as error:  # noqa: BLE001 - reported as one line
+        raise SetupError(f"cannot build policy {config.policy!r}: "
+                         f"{type(error).__name__}: {error}") from None
+
+
+def env_kwargs_for(config: RunConfig, policy: Any) -> dict[str, Any]:
+    """gym.make arguments: the user's, plus an obs_mode that gives the policy what it asks
+    for and renders nothing more, plus what recordings need."""
+    kwargs = dict(config.env_kwargs)
+    keys = set(required_obs(policy))
+    if config.rerun_dir:
+        keys |= {"images", "state"}  # the recording shows every camera
+    kwargs.setdefault("obs_mode", obs_mode_for(tuple(sorted(keys))))
+    if config.video_dir:
+        kwargs.setdefault("render_mode", "rgb_array")
+    if config.max_steps is not None:
+        kwargs["max_episode_steps"] = config.max_steps
+    return kwargs
+
+
+def build_env(config: RunConfig, policy: Any) -> gym.Env:
+    try:
+        return gym.make(config.env_id, **env_kwargs_for(config, policy))
+    except Exception as error:  # noqa: BLE001
+        raise SetupError(f"cannot build env {config.env_id!r}: "
+                         f"{type(error).__name__}: {error}") from None
+
+
+def episode_key_fields(config: RunConfig, digest: str) -> dict[str, Any]:
+    """The settings that, with the seed, identify an episode's result (results.RESUME_KEY)."""
+    return {
+        "env_id": config.env_id,
+        "policy": config.policy,
+        "checkpoint_digest": digest,
+        "timing_mode": config.timing.mode,
+        "latency_ms_fixed": config.timing.latency_ms if config.timing.mode == "simulated"
+        else None,
+        "continue_chunk": config.timing.continue_chunk if config.timing.mode == "simulated"
+        else None,
+        "policy_kwargs": json.dumps(config.policy_kwargs, sort_keys=True, default=str),
+        "env_kwargs": json.dumps(config.env_kwargs, sort_keys=True, default=str),
+        "max_steps": config.max_steps,
+    }
+
+
+def make_row(config: RunConfig, digest: str, episode: int, outcome: EpisodeOutcome,
+             policy_params: int | None) -> dict[str, Any]:
+    latency = percentiles_ms(outcome.latencies_s, config.timing.warmup_calls)
+    steps = max(outcome.steps, 1)
+    return {
+        **episode_key_fields(config, digest),
+        "checkpoint": config.checkpoint or "",
+        "episode": episode,
+        "seed": config.seed + episode,
+        "cumulative_reward": outcome.cumulative_reward,
+        "max_reward": outcome.max_reward,
+        "success": outcome.success,
+        "steps": outcome.steps,
+        "steps_to_success": outcome.steps_to_success,
+        "inference_calls": len(outcome.latencies_s),
+        "latency_ms_mean": latency["mean"],
+        "latency_ms_p50": latency["p50"],
+        "latency_ms_p95": latency["p95"],
+        "latency_ms_p99": latency["p99"],
+        "env_step_ms_mean": 1000.0 * outcome.env_step_s / steps,
+        "wall_s": outcome.wall_s,
+        "error": outcome.error,
+        "steps_during_inference": outcome.steps_during_inference,
+        "amortized_latency_ms": 1000.0 * sum(outcome.latencies_s) / steps,
+        "warmup_calls": config.timing.warmup_calls,
+        "policy_params": policy_params,
+        **provenance(config.device),
+        "finished_at": datetime.now(timezone.utc).isoformat(timespec="seconds"),
+    }
+
+
+def policy_parameter_count(policy: Any) -> int | None:
+    count = getattr(policy, "num_parameters", None)
+    return int(count() if callable(count) else count) if count is not None else None
+
+
+# ----------------------------------------------------------------------------- playing
+
+class EpisodePlayer:
+    """A built env and policy that play episodes by index (in a worker or in-process)."""
+
+    def __init__(self, config: RunConfig):
+        self.config = config
+        self.policy = build_policy(config)
+        self.env = build_env(config, self.policy)
+        self.digest = checkpoint_digest(config.checkpoint)
+        self.params = policy_parameter_count(self.policy)
+
+    def play(self, episode: int) -> dict[str, Any]:
+        from .recording import recorder_for
+
+        recorder = recorder_for(self.config, self.env, episode)
+        outcome = run_episode(self.env, self.policy, self.config.env_id,
+                              self.config.seed + episode, self.config.timing, recorder)
+        return make_row(self.config, self.digest, episode, outcome, self.params)
+
+    def close(self) -> None:
+        self.env.close()
+
+
+def _worker(config: RunConfig, tasks: mp.Queue, results: mp.Queue, worker_id: int) -> None:
+    signal.signal(signal.SIGINT, signal.SIG_IGN)  # the parent handles Ctrl-C
+    try:
+        player = EpisodePlayer(config)
+    except Exception as error:  # noqa: BLE001
+        results.put(("fatal", worker_id, str(error)))
+        return
+    try:
+        while (episode := tasks.get()) is not None:
+            results.put(("start", worker_id, episode))
+            results.put(("row", worker_id, player.play(episode)))
+    finally:
+        player.close()
+        results.put(("exit", worker_id, None))
+
+
+def _play_in_workers(config: RunConfig, episodes: list[int]) -> Iterator[dict[str, Any]]:
+    context = mp.get_context("spawn")  # MuJoCo's EGL contexts cannot cross a fork
+    tasks, results = context.Queue(), context.Queue()
+    for episode in episodes:
+        tasks.put(episode)
+    count = min(config.workers, len(episodes))
+    for _ in range(count):
+        tasks.put(None)
+    processes = [context.Process(target=_worker, args=(config, tasks, results, i), daemon=True)
+                 for i in range(count)]
+    for process in processes:
+        process.start()
+    in_flight: dict[int, int] = {}
+    alive = set(range(count))
+    try:
+        while alive:
+            try:
+                kind, worker, payload = results.get(timeout=1.0)
+            except queue_module.Empty:
+                for worker in list(alive):
+                    if not processes[worker].is_alive():  # died without saying goodbye
+                        alive.discard(worker)
+                        if worker in in_flight:
+                            yield crash_row(config, in_flight.pop(worker),
+                                            f"worker process died (exit code "
+                                            f"{processes[worker].exitcode})")
+                continue
+            if kind == "fatal":
+                raise SetupError(payload)
+            if kind == "start":
+                in_flight[worker] = payload
+            elif kind == "row":
+                in_flight.pop(worker, None)
+                yield payload
+            elif kind == "exit":
+                alive.discard(worker)
+    finally:
+        for process in processes:
+            if process.is_alive():
+                process.terminate()
+            process.join(timeout=10)
+
+
+def crash_row(config: RunConfig, episode: int, error: str) -> dict[str, Any]:
+    outcome = EpisodeOutcome(error=error)
+    return make_row(config, checkpoint_digest(config.checkpoint), episode, outcome, None)
+
+
+def play(config: RunConfig, episodes: list[int]) -> Iterator[dict[str, Any]]:
+    """Rows of the given episodes, in the order they finish."""
+    if not episodes:
+        return
+    if config.workers == 1:
+        player = EpisodePlayer(config)
+        try:
+            for episode in episodes:
+                yield player.play(episode)
+        finally:
+            player.close()
+    else:
+        yield from _play_in_workers(config, episodes)
+
+
+# ----------------------------------------------------------------------------- the run
+
+@dataclass
+class RunReport:
+    rows: list[dict[str, str]]  # every row of this configuration in the file, by seed
+    played: int  # episodes played by this call (the rest were already in the file)
+    interrupted: bool = False
+
+
+def evaluate(config: RunConfig, on_row: Callable[[dict[str, Any]], None] | None = None,
+             on_plan: Callable[[int], None] | None = None) -> RunReport:
+    """Play every episode of ``config`` not yet in ``config.out``, appending a row each.
+
+    ``on_plan(n)`` is told how many episodes were already in the file, ``on_row`` gets each
+    new row as it is saved.
+    """
+    results = ResultsFile(config.out)
+    digest = checkpoint_digest(config.checkpoint)
+    key_fields = episode_key_fields(config, digest)
+
+    def key(episode: int) -> tuple[str, ...]:
+        from .results import format_value
+
+        row = {name: format_value(value) for name, value in key_fields.items()}
+        return resume_key({**row, "seed": str(config.seed + episode)})
+
+    done = results.finished_keys()
+    pending = [episode for episode in range(config.episodes) if key(episode) not in done]
+    if on_plan is not None:
+        on_plan(config.episodes - len(pending))
+    played, interrupted = 0, False
+    try:
+        for row in play(config, pending):
+            results.append(row)
+            played += 1
+            if on_row is not None:
+                on_row(row)
+    except KeyboardInterrupt:
+        interrupted = True
+    wanted = {key(episode) for episode in range(config.episodes)}
+    rows = [row for row in results.rows() if resume_key(row) in wanted]
+    rows.sort(key=lambda row: int(row["seed"]))
+    return RunReport(rows=rows, played=played, interrupted=interrupted)

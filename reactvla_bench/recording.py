@@ -1,0 +1,143 @@
+"""Episode recordings: MP4 videos of a presentation camera, and rerun ``.rrd`` timelines.
+
+Both are optional extras (``pip install reactvla-bench[video]`` / ``[rerun]``) and imported
+only when asked for. A recording never changes a result: frames are rendered from the
+simulation state after each step, which rendering does not touch.
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+BAR_HEIGHT = 6  # pixels of each overlay bar
+
+
+def overlay_bars(frame: np.ndarray, reward_fraction: float, time_fraction: float) -> np.ndarray:
+    """Draw the step reward (green, top bar) and elapsed episode time (grey, second bar)."""
+    frame = frame.copy()
+    width = frame.shape[1]
+    frame[:BAR_HEIGHT] = (frame[:BAR_HEIGHT] * 0.4).astype(np.uint8)
+    frame[:BAR_HEIGHT, : int(width * min(max(reward_fraction, 0.0), 1.0))] = (40, 200, 60)
+    band = slice(BAR_HEIGHT, 2 * BAR_HEIGHT)
+    frame[band] = (frame[band] * 0.4).astype(np.uint8)
+    frame[band, : int(width * min(max(time_fraction, 0.0), 1.0))] = (200, 200, 200)
+    return frame
+
+
+class VideoRecorder:
+    """An MP4 of ``env.render()`` at the control rate, with reward and time bars."""
+
+    def __init__(self, env: Any, path: Path):
+        import imageio.v2 as imageio
+
+        self.env = env
+        self.path = path
+        path.parent.mkdir(parents=True, exist_ok=True)
+        fps = env.metadata.get("render_fps", 30)
+        self.writer = imageio.get_writer(path, fps=fps, codec="libx264", quality=7,
+                                         macro_block_size=1, ffmpeg_log_level="error")
+        raw = env.unwrapped
+        self.max_reward = float(getattr(getattr(raw, "task", None), "max_reward", 1.0)) or 1.0
+        self.horizon = (env.spec.max_episode_steps if env.spec else None) or 1
+
+    def on_reset(self, obs: dict, info: dict) -> None:
+        self.writer.append_data(overlay_bars(self.env.render(), 0.0, 0.0))
+
+    def on_infer(self, step: int, latency_s: float) -> None:
+        pass
+
+    def on_step(self, step: int, obs: dict, action: np.ndarray, reward: float,
+                info: dict) -> None:
+        frame = self.env.render()
+        self.writer.append_data(overlay_bars(frame, reward / self.max_reward,
+                                             step / self.horizon))
+
+    def close(self) -> None:
+        self.writer.close()
+
+
+class RerunRecorder:
+    """A rerun timeline per episode: every camera, joint states, actions, reward terms, and
+    each inference call's latency, on the ``step`` sequence timeline."""
+
+    def __init__(self, path: Path, recording_id: str, instruction: str):
+        import rerun as rr
+
+        self.rr = rr
+        path.parent.mkdir(parents=True, exist_ok=True)
+        self.stream = rr.RecordingStream("reactvla-bench", recording_id=recording_id)
+        self.stream.save(str(path))
+        self.stream.log("instruction", rr.TextDocument(instruction), static=True)
+
+    def _log_obs(self, obs: dict) -> None:
+        for camera, image in obs.get("images", {}).items():
+            self.stream.log(f"cameras/{camera}", self.rr.Image(image))
+        if "state" in obs:
+            self.stream.log("robot/state", self.rr.Scalars(np.asarray(obs["state"], float)))
+
+    def on_reset(self, obs: dict, info: dict) -> None:
+        self.stream.set_time("step", sequence=0)
+        self._log_obs(obs)
+
+    def on_infer(self, step: int, latency_s: float) -> None:
+        self.stream.set_time("step", sequence=step)
+        self.stream.log("policy/latency_ms", self.rr.Scalars([latency_s * 1000.0]))
+
+    def on_step(self, step: int, obs: dict, action: np.ndarray, reward: float,
+                info: dict) -> None:
+        self.stream.set_time("step", sequence=step)
+        self._log_obs(obs)
+        self.stream.log("robot/action", self.rr.Scalars(np.asarray(action, float)))
+        self.stream.log("reward/step", self.rr.Scalars([reward]))
+        for term, value in info.get("reward_terms", {}).items():
+            self.stream.log(f"reward/{term}", self.rr.Scalars([float(value)]))
+
+    def close(self) -> None:
+        self.stream.flush()
+        self.stream.disconnect()
+
+
+class Recorders:
+    """Several recorders behind one."""
+
+    def __init__(self, recorders: list):
+        self.recorders = recorders
+
+    def on_reset(self, obs: dict, info: dict) -> None:
+        for recorder in self.recorders:
+            recorder.on_reset(obs, info)
+
+    def on_infer(self, step: int, latency_s: float) -> None:
+        for recorder in self.recorders:
+            recorder.on_infer(step, latency_s)
+
+    def on_step(self, step: int, obs: dict, action: np.ndarray, reward: float,
+                info: dict) -> None:
+        for recorder in self.recorders:
+            recorder.on_step(step, obs, action, reward, info)
+
+    def close(self) -> None:
+        for recorder in self.recorders:
+            recorder.close()
+
+
+def episode_stem(config: Any, episode: int) -> str:
+    return f"{config.env_id}_{config.policy.replace(':', '.')}_seed{config.seed + episode}"
+
+
+def recorder_for(config: Any, env: Any, episode: int) -> Recorders | None:
+    """The recorders ``config`` asks for in episode ``episode``, or None."""
+    if config.record_episodes is not None and episode >= config.record_episodes:
+        return None
+    recorders: list = []
+    stem = episode_stem(config, episode)
+    if config.video_dir:
+        recorders.append(VideoRecorder(env, Path(config.video_dir) / f"{stem}.mp4"))
+    if config.rerun_dir:
+        instruction = getattr(env.unwrapped, "instruction", "")
+        recorders.append(RerunRecorder(Path(config.rerun_dir) / f"{stem}.rrd", stem,
+                                       instruction))
+    return Recorders(recorders) if recorders else None

@@ -1,0 +1,108 @@
+"""Aggregates of result rows per (env, policy, checkpoint): what a run prints at the end and
+what the leaderboards tabulate."""
+
+from __future__ import annotations
+
+import math
+import statistics
+from collections.abc import Iterable, Mapping
+from dataclasses import dataclass
+
+from .stats import mean_std, wilson_interval
+
+
+def _floats(rows: Iterable[Mapping[str, str]], column: str) -> list[float]:
+    return [float(row[column]) for row in rows if row.get(column, "") not in ("", None)]
+
+
+def _median(rows: Iterable[Mapping[str, str]], column: str) -> float | None:
+    values = _floats(rows, column)
+    return statistics.median(values) if values else None
+
+
+def measured_calls(row: Mapping[str, str]) -> int:
+    """Calls behind a row's latency statistics: all but the warm-up ones, when more remain
+    (``stats.percentiles_ms``)."""
+    calls, warmup = int(row["inference_calls"]), int(row["warmup_calls"] or 0)
+    return calls - warmup if calls > warmup else calls
+
+
+@dataclass
+class Aggregate:
+    env_id: str
+    policy: str
+    checkpoint: str
+    episodes: int
+    errors: int
+    reward_mean: float
+    reward_std: float
+    successes: int
+    success_ci: tuple[float, float]
+    latency_ms_mean: float | None  # pooled over every measured call
+    latency_ms_p50: float | None  # median over episodes of each episode's percentile
+    latency_ms_p95: float | None
+    latency_ms_p99: float | None
+    steps_per_s: float | None
+    wall_s: float
+    policy_params: int | None
+
+    @property
+    def success_rate(self) -> float:
+        return self.successes / self.episodes if self.episodes else math.nan
+
+
+def aggregate(rows: list[Mapping[str, str]]) -> list[Aggregate]:
+    """One aggregate per (env, policy, checkpoint), in first-seen order."""
+    groups: dict[tuple[str, str, str], list[Mapping[str, str]]] = {}
+    for row in rows:
+        groups.setdefault((row["env_id"], row["policy"], row["checkpoint"]), []).append(row)
+    result = []
+    for (env_id, policy, checkpoint), members in groups.items():
+        rewards = _floats(members, "cumulative_reward")
+        successes = sum(int(row["success"]) for row in members)
+        calls = [measured_calls(row) for row in members if row.get("latency_ms_mean")]
+        means = _floats(members, "latency_ms_mean")
+        pooled = (sum(c * m for c, m in zip(calls, means, strict=True)) / sum(calls)
+                  if calls and sum(calls) else None)
+
+        steps = sum(int(row["steps"]) for row in members)
+        wall = sum(_floats(members, "wall_s"))
+        params = _floats(members, "policy_params")
+        mean, std = mean_std(rewards)
+        result.append(Aggregate(
+            env_id=env_id, policy=policy, checkpoint=checkpoint, episodes=len(members),
+            errors=sum(1 for row in members if row.get("error")),
+            reward_mean=mean, reward_std=std, successes=successes,
+            success_ci=wilson_interval(successes, len(members)),
+            latency_ms_mean=pooled, latency_ms_p50=_median(members, "latency_ms_p50"),
+            latency_ms_p95=_median(members, "latency_ms_p95"),
+            latency_ms_p99=_median(members, "latency_ms_p99"),
+            steps_per_s=steps / wall if wall > 0 else None, wall_s=wall,
+            policy_params=int(params[0]) if params else None,
+        ))
+    return result
+
+
+def _ms(value: float | None) -> str:
+    return "--" if value is None else f"{value:.2f}"
+
+
+def summary_table(aggregates: list[Aggregate]) -> str:
+    """A fixed-width text table for the terminal."""
+    header = ["env", "policy", "episodes", "reward mean±std", "success [95% CI]",
+              "latency p50/p95/p99 ms", "steps/s", "wall s", "errors"]
+    lines = [header]
+    for agg in aggregates:
+        low, high = agg.success_ci
+        lines.append([
+            agg.env_id, agg.policy + (f" ({agg.checkpoint})" if agg.checkpoint else ""),
+            str(agg.episodes), f"{agg.reward_mean:.1f} ± {agg.reward_std:.1f}",
+            f"{agg.success_rate:.0%} [{low:.0%}, {high:.0%}]",
+            f"{_ms(agg.latency_ms_p50)}/{_ms(agg.latency_ms_p95)}/{_ms(agg.latency_ms_p99)}",
+            "--" if agg.steps_per_s is None else f"{agg.steps_per_s:.0f}",
+            f"{agg.wall_s:.1f}", str(agg.errors),
+        ])
+    widths = [max(len(line[i]) for line in lines) for i in range(len(header))]
+    return "\n".join("  ".join(cell.ljust(width) for cell, width in zip(line, widths,
+                                                                         strict=True))
+                     for line in lines)
