@@ -17,9 +17,9 @@ from datetime import datetime, timezone
 
 import gymnasium as gym
 import mujoco
-from reactvla_bench.envs.roboimi.experts import make_expert
 
 import reactvla_bench
+from reactvla_bench.envs.roboimi.experts import make_expert
 
 TASKS = {"RoboIMI-PegSocket-v0": "peg_socket", "RoboIMI-Transfer-v0": "transfer"}
 

@@ -122,11 +122,16 @@ def cmd_run(args: argparse.Namespace) -> int:
     if args.latency_ms is not None and args.timing != "simulated":
         raise UsageError("--latency-ms applies to --timing simulated only")
 
-    bar = tqdm(total=config.episodes, desc=f"{config.policy} on {env_id}", unit="ep")
+    bars: list[tqdm] = []  # made once env and policy are built, so setup errors print alone
     rewards: list[float] = []
     successes: list[int] = []
 
+    def on_plan(already_done: int) -> None:
+        bars.append(tqdm(total=config.episodes, initial=already_done, unit="ep",
+                         desc=f"{config.policy} on {env_id}"))
+
     def on_row(row: dict) -> None:
+        bar = bars[0]
         rewards.append(float(row["cumulative_reward"]))
         successes.append(int(row["success"]))
         bar.update(1)
@@ -135,14 +140,12 @@ def cmd_run(args: argparse.Namespace) -> int:
 
     started = time.perf_counter()
     try:
-        report = evaluate(config, on_row=on_row, on_plan=lambda done: bar.update(done))
-    except SetupError as error:
-        bar.close()
+        report = evaluate(config, on_row=on_row, on_plan=on_plan)
+    except (SetupError, ValueError) as error:  # ValueError: e.g. a foreign results file
         raise UsageError(str(error)) from None
-    except ValueError as error:  # e.g. a results file of another format
-        bar.close()
-        raise UsageError(str(error)) from None
-    bar.close()
+    finally:
+        for bar in bars:
+            bar.close()
     elapsed = time.perf_counter() - started
     print(summary_table(aggregate(report.rows)))
     already = len(report.rows) - report.played
@@ -156,8 +159,43 @@ def cmd_run(args: argparse.Namespace) -> int:
     return 0
 
 
+def cmd_leaderboard(args: argparse.Namespace) -> int:
+    from . import leaderboard
+
+    for path in args.results:
+        if not Path(path).is_file():
+            raise UsageError(f"result file {path!r} does not exist")
+    try:
+        aggregates = leaderboard.load(args.results)
+    except (KeyError, ValueError) as error:
+        raise UsageError(f"cannot read results: {error!r} is missing or malformed") from None
+    if not aggregates:
+        raise UsageError("the result files hold no episodes")
+    text = leaderboard.render(leaderboard.tables_for(aggregates, args.table), args.format)
+    if args.out:
+        Path(args.out).parent.mkdir(parents=True, exist_ok=True)
+        Path(args.out).write_text(text)
+        print(f"wrote {args.out}")
+    else:
+        print(text, end="")
+    if args.plot:
+        try:
+            leaderboard.plot(aggregates, args.plot)
+        except ValueError as error:
+            raise UsageError(str(error)) from None
+        print(f"wrote {args.plot}")
+    return 0
+
+
+class Parser(argparse.ArgumentParser):
+    """argparse, but a usage error is one line (and exit status 2), like every other."""
+
+    def error(self, message: str):  # type: ignore[override]
+        self.exit(EXIT_USAGE, f"{self.prog}: error: {message} (see {self.prog} --help)\n")
+
+
 def build_parser() -> argparse.ArgumentParser:
-    parser = argparse.ArgumentParser(
+    parser = Parser(
         prog="reactvla-bench",
         description="Benchmark and evaluation harness for reactive manipulation policies.",
     )
@@ -209,6 +247,16 @@ def build_parser() -> argparse.ArgumentParser:
     run.add_argument("--policy-kwargs", nargs="*", metavar="KEY=VALUE",
                      help="policy overrides")
     run.set_defaults(func=cmd_run)
+
+    board = commands.add_parser("leaderboard", help="tables and plots from result CSVs")
+    board.add_argument("results", nargs="+", help="result CSVs of reactvla-bench run")
+    board.add_argument("--format", choices=["md", "latex", "html", "csv"], default="md")
+    board.add_argument("--table", choices=["auto", "roboimi", "libero", "runs"],
+                       default="auto", help="layout (auto: by the envs in the results)")
+    board.add_argument("--out", default=None, help="output file (default: standard output)")
+    board.add_argument("--plot", default=None, metavar="FILE.png",
+                       help="also plot success or reward against latency")
+    board.set_defaults(func=cmd_leaderboard)
     return parser
 
 

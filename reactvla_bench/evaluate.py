@@ -186,6 +186,7 @@ def _worker(config: RunConfig, tasks: mp.Queue, results: mp.Queue, worker_id: in
     except Exception as error:  # noqa: BLE001
         results.put(("fatal", worker_id, str(error)))
         return
+    results.put(("ready", worker_id, None))
     try:
         while (episode := tasks.get()) is not None:
             results.put(("start", worker_id, episode))
@@ -195,7 +196,8 @@ def _worker(config: RunConfig, tasks: mp.Queue, results: mp.Queue, worker_id: in
         results.put(("exit", worker_id, None))
 
 
-def _play_in_workers(config: RunConfig, episodes: list[int]) -> Iterator[dict[str, Any]]:
+def _play_in_workers(config: RunConfig, episodes: list[int],
+                     on_ready: Callable[[], None]) -> Iterator[dict[str, Any]]:
     context = mp.get_context("spawn")  # MuJoCo's EGL contexts cannot cross a fork
     tasks, results = context.Queue(), context.Queue()
     for episode in episodes:
@@ -209,6 +211,7 @@ def _play_in_workers(config: RunConfig, episodes: list[int]) -> Iterator[dict[st
         process.start()
     in_flight: dict[int, int] = {}
     alive = set(range(count))
+    ready = False
     try:
         while alive:
             try:
@@ -224,7 +227,11 @@ def _play_in_workers(config: RunConfig, episodes: list[int]) -> Iterator[dict[st
                 continue
             if kind == "fatal":
                 raise SetupError(payload)
-            if kind == "start":
+            if kind == "ready":
+                if not ready:
+                    on_ready()
+                ready = True
+            elif kind == "start":
                 in_flight[worker] = payload
             elif kind == "row":
                 in_flight.pop(worker, None)
@@ -243,19 +250,23 @@ def crash_row(config: RunConfig, episode: int, error: str) -> dict[str, Any]:
     return make_row(config, checkpoint_digest(config.checkpoint), episode, outcome, None)
 
 
-def play(config: RunConfig, episodes: list[int]) -> Iterator[dict[str, Any]]:
-    """Rows of the given episodes, in the order they finish."""
+def play(config: RunConfig, episodes: list[int],
+         on_ready: Callable[[], None] = lambda: None) -> Iterator[dict[str, Any]]:
+    """Rows of the given episodes, in the order they finish. ``on_ready`` is called once the
+    env and policy are built (in the first worker), before any episode is played."""
     if not episodes:
+        on_ready()
         return
     if config.workers == 1:
         player = EpisodePlayer(config)
+        on_ready()
         try:
             for episode in episodes:
                 yield player.play(episode)
         finally:
             player.close()
     else:
-        yield from _play_in_workers(config, episodes)
+        yield from _play_in_workers(config, episodes, on_ready)
 
 
 # ----------------------------------------------------------------------------- the run
@@ -271,8 +282,8 @@ def evaluate(config: RunConfig, on_row: Callable[[dict[str, Any]], None] | None 
              on_plan: Callable[[int], None] | None = None) -> RunReport:
     """Play every episode of ``config`` not yet in ``config.out``, appending a row each.
 
-    ``on_plan(n)`` is told how many episodes were already in the file, ``on_row`` gets each
-    new row as it is saved.
+    ``on_plan(n)`` is called once env and policy are built, with the number of episodes
+    already in the file; ``on_row`` gets each new row as it is saved.
     """
     results = ResultsFile(config.out)
     digest = checkpoint_digest(config.checkpoint)
@@ -286,11 +297,13 @@ def evaluate(config: RunConfig, on_row: Callable[[dict[str, Any]], None] | None 
 
     done = results.finished_keys()
     pending = [episode for episode in range(config.episodes) if key(episode) not in done]
-    if on_plan is not None:
-        on_plan(config.episodes - len(pending))
+    def ready() -> None:
+        if on_plan is not None:
+            on_plan(config.episodes - len(pending))
+
     played, interrupted = 0, False
     try:
-        for row in play(config, pending):
+        for row in play(config, pending, ready):
             results.append(row)
             played += 1
             if on_row is not None:

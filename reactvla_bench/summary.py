@@ -7,12 +7,22 @@ import math
 import statistics
 from collections.abc import Iterable, Mapping
 from dataclasses import dataclass
+from pathlib import Path
 
 from .stats import mean_std, wilson_interval
 
 
 def _floats(rows: Iterable[Mapping[str, str]], column: str) -> list[float]:
     return [float(row[column]) for row in rows if row.get(column, "") not in ("", None)]
+
+
+def timing_label(row: Mapping[str, str]) -> str:
+    """'' for the usual synchronous evaluation, else how the simulated latency was set."""
+    if row.get("timing_mode", "sync") == "sync":
+        return ""
+    fixed = row.get("latency_ms_fixed", "")
+    label = f"simulated {fixed} ms" if fixed else "simulated, measured latency"
+    return label + (", chunk continues" if row.get("continue_chunk") == "1" else "")
 
 
 def _median(rows: Iterable[Mapping[str, str]], column: str) -> float | None:
@@ -32,6 +42,7 @@ class Aggregate:
     env_id: str
     policy: str
     checkpoint: str
+    timing: str  # "" for sync, else e.g. "simulated 100 ms"
     episodes: int
     errors: int
     reward_mean: float
@@ -47,17 +58,28 @@ class Aggregate:
     policy_params: int | None
 
     @property
+    def method(self) -> str:
+        """Policy, with its checkpoint's file name and timing when they are set."""
+        label = self.policy
+        if self.checkpoint:
+            label += f" ({Path(self.checkpoint).name})"
+        if self.timing:
+            label += f" [{self.timing}]"
+        return label
+
+    @property
     def success_rate(self) -> float:
         return self.successes / self.episodes if self.episodes else math.nan
 
 
 def aggregate(rows: list[Mapping[str, str]]) -> list[Aggregate]:
     """One aggregate per (env, policy, checkpoint), in first-seen order."""
-    groups: dict[tuple[str, str, str], list[Mapping[str, str]]] = {}
+    groups: dict[tuple[str, str, str, str], list[Mapping[str, str]]] = {}
     for row in rows:
-        groups.setdefault((row["env_id"], row["policy"], row["checkpoint"]), []).append(row)
+        key = (row["env_id"], row["policy"], row["checkpoint"], timing_label(row))
+        groups.setdefault(key, []).append(row)
     result = []
-    for (env_id, policy, checkpoint), members in groups.items():
+    for (env_id, policy, checkpoint, timing), members in groups.items():
         rewards = _floats(members, "cumulative_reward")
         successes = sum(int(row["success"]) for row in members)
         calls = [measured_calls(row) for row in members if row.get("latency_ms_mean")]
@@ -70,7 +92,8 @@ def aggregate(rows: list[Mapping[str, str]]) -> list[Aggregate]:
         params = _floats(members, "policy_params")
         mean, std = mean_std(rewards)
         result.append(Aggregate(
-            env_id=env_id, policy=policy, checkpoint=checkpoint, episodes=len(members),
+            env_id=env_id, policy=policy, checkpoint=checkpoint, timing=timing,
+            episodes=len(members),
             errors=sum(1 for row in members if row.get("error")),
             reward_mean=mean, reward_std=std, successes=successes,
             success_ci=wilson_interval(successes, len(members)),
@@ -95,7 +118,7 @@ def summary_table(aggregates: list[Aggregate]) -> str:
     for agg in aggregates:
         low, high = agg.success_ci
         lines.append([
-            agg.env_id, agg.policy + (f" ({agg.checkpoint})" if agg.checkpoint else ""),
+            agg.env_id, agg.method,
             str(agg.episodes), f"{agg.reward_mean:.1f} ± {agg.reward_std:.1f}",
             f"{agg.success_rate:.0%} [{low:.0%}, {high:.0%}]",
             f"{_ms(agg.latency_ms_p50)}/{_ms(agg.latency_ms_p95)}/{_ms(agg.latency_ms_p99)}",

@@ -13,6 +13,9 @@ $SUDO apt-get update -qq
 # rasteriser; libgl1/libgles2: the GL entry points PyOpenGL loads.
 $SUDO apt-get install -y -qq --no-install-recommends \
   libegl1 libegl-mesa0 libgl1 libgl1-mesa-dri libgles2 >/dev/null
+# pdflatex with booktabs: the test suite compiles the LaTeX leaderboards.
+$SUDO apt-get install -y -qq --no-install-recommends \
+  texlive-latex-base texlive-latex-recommended >/dev/null
 
 python -m pip install --quiet --upgrade pip
 python -m pip install --quiet -e ".[dev]"

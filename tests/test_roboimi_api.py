@@ -11,6 +11,7 @@ import numpy as np
 import pytest
 from conftest import SMALL_IMAGES
 from gymnasium.utils.env_checker import check_env
+
 from reactvla_bench.envs.roboimi import RoboIMIEnv
 
 

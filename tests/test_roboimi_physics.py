@@ -6,6 +6,7 @@ from __future__ import annotations
 import mujoco
 import numpy as np
 import pytest
+
 from reactvla_bench.envs.roboimi import TASKS
 
 SCENES = sorted(TASKS)

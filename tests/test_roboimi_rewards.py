@@ -11,6 +11,7 @@ import gymnasium as gym
 import mujoco
 import numpy as np
 import pytest
+
 from reactvla_bench.envs.roboimi.contacts import ContactPairs
 from reactvla_bench.envs.roboimi.task import LIFT_MARGIN
 

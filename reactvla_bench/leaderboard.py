@@ -1,0 +1,269 @@
+"""Leaderboard tables and plots from result CSVs, laid out like the ReactVLA paper's.
+
+* ``roboimi``: one row per method, a mean cumulative reward column per RoboIMI task and the
+  inference latency (the paper's Table II).
+* ``libero``: success rate per LIBERO suite, their average, parameter count and latency
+  (the paper's Table I).
+* ``runs``: every (env, method) aggregate with episodes, reward, success and latency.
+
+The best value of each column is bold, with the direction right (reward and success:
+higher is better; latency and parameters: lower is better). Missing cells print "--".
+"""
+
+from __future__ import annotations
+
+import html
+import math
+from collections.abc import Callable, Sequence
+from dataclasses import dataclass
+from pathlib import Path
+
+from .results import read_rows
+from .summary import Aggregate, aggregate
+
+FORMATS = ("md", "latex", "html", "csv")
+TABLES = ("auto", "roboimi", "libero", "runs")
+
+HIGHER, LOWER = "higher", "lower"
+
+ROBOIMI_TASKS = {  # column title -> env id (paper, Table II)
+    "Peg-in-Socket Reward": "RoboIMI-PegSocket-v0",
+    "Object Transfer Reward": "RoboIMI-Transfer-v0",
+}
+LIBERO_SUITES = ("Spatial", "Object", "Goal", "Long")  # paper, Table I
+_SUITE_ALIASES = {"10": "Long", "long": "Long", "spatial": "Spatial", "object": "Object",
+                  "goal": "Goal"}
+
+
+def libero_suite(env_id: str) -> str | None:
+    """'LIBERO-Spatial-...' -> 'Spatial' (LIBERO-10 is the Long suite); None otherwise."""
+    parts = env_id.split("-")
+    if len(parts) < 2 or parts[0].upper() != "LIBERO":
+        return None
+    return _SUITE_ALIASES.get(parts[1].lower(), parts[1] if parts[1] in LIBERO_SUITES else None)
+
+
+@dataclass
+class Column:
+    title: str
+    better: str | None  # HIGHER, LOWER or None (not compared)
+    digits: int = 2
+
+
+@dataclass
+class Table:
+    caption: str
+    columns: list[Column]
+    rows: list[list[str | float | None]]  # first cell: the method's name
+
+    def best(self, index: int) -> float | None:
+        column = self.columns[index]
+        values = [row[index] for row in self.rows if isinstance(row[index], int | float)
+                  and not math.isnan(row[index])]
+        if column.better is None or not values:
+            return None
+        return max(values) if column.better == HIGHER else min(values)
+
+
+def _pooled_latency(aggs: Sequence[Aggregate]) -> float | None:
+    values = [a.latency_ms_mean for a in aggs if a.latency_ms_mean is not None]
+    return sum(values) / len(values) if values else None
+
+
+def _by_method(aggs: Sequence[Aggregate]) -> dict[str, list[Aggregate]]:
+    methods: dict[str, list[Aggregate]] = {}
+    for agg in aggs:
+        methods.setdefault(agg.method, []).append(agg)
+    return methods
+
+
+def roboimi_table(aggs: Sequence[Aggregate]) -> Table:
+    columns = [Column("Method", None)] + [Column(title, HIGHER) for title in ROBOIMI_TASKS]
+    columns.append(Column("Latency (ms)", LOWER, 1))
+    rows = []
+    for method, members in _by_method(
+            [a for a in aggs if a.env_id in ROBOIMI_TASKS.values()]).items():
+        by_env = {a.env_id: a for a in members}
+        cells: list = [method]
+        cells += [by_env[env].reward_mean if env in by_env else None
+                  for env in ROBOIMI_TASKS.values()]
+        cells.append(_pooled_latency(members))
+        rows.append(cells)
+    return Table("Mean cumulative reward on the RoboIMI tasks and policy inference latency.",
+                 columns, rows)
+
+
+def libero_table(aggs: Sequence[Aggregate]) -> Table:
+    columns = [Column("Method", None)] + [Column(suite, HIGHER, 1) for suite in LIBERO_SUITES]
+    columns += [Column("Average", HIGHER, 1), Column("Params", LOWER, 0),
+                Column("Latency (ms)", LOWER, 1)]
+    rows = []
+    libero = [a for a in aggs if libero_suite(a.env_id)]
+    for method, members in _by_method(libero).items():
+        suites: dict[str, list[Aggregate]] = {}
+        for agg in members:
+            suites.setdefault(libero_suite(agg.env_id), []).append(agg)
+        rates = []
+        for suite in LIBERO_SUITES:
+            group = suites.get(suite)
+            if group:
+                episodes = sum(a.episodes for a in group)
+                rates.append(100.0 * sum(a.successes for a in group) / episodes)
+            else:
+                rates.append(None)
+        average = sum(rates) / len(rates) if all(r is not None for r in rates) else None
+        params = next((a.policy_params for a in members if a.policy_params), None)
+        rows.append([method, *rates, average, params, _pooled_latency(members)])
+    return Table("Success rate (%) per LIBERO suite, parameters and inference latency.",
+                 columns, rows)
+
+
+def runs_table(aggs: Sequence[Aggregate]) -> Table:
+    columns = [Column("Method", None), Column("Env", None), Column("Episodes", None, 0),
+               Column("Reward", HIGHER), Column("Success (%)", HIGHER, 1),
+               Column("Latency (ms)", LOWER, 1)]
+    rows = [[a.method, a.env_id, a.episodes, a.reward_mean, 100.0 * a.success_rate,
+             a.latency_ms_mean] for a in aggs]
+    return Table("Every evaluated (method, environment) pair.", columns, rows)
+
+
+def tables_for(aggs: Sequence[Aggregate], kind: str) -> list[Table]:
+    if kind == "roboimi":
+        return [roboimi_table(aggs)]
+    if kind == "libero":
+        return [libero_table(aggs)]
+    if kind == "runs":
+        return [runs_table(aggs)]
+    chosen = []
+    if any(a.env_id in ROBOIMI_TASKS.values() for a in aggs):
+        chosen.append(roboimi_table(aggs))
+    if any(libero_suite(a.env_id) for a in aggs):
+        chosen.append(libero_table(aggs))
+    return chosen or [runs_table(aggs)]
+
+
+# ------------------------------------------------------------------------------ rendering
+
+def _text(value: str | float | None, column: Column) -> str:
+    if value is None or (isinstance(value, float) and math.isnan(value)):
+        return "--"
+    if isinstance(value, str):
+        return value
+    if column.digits == 0:
+        return f"{value:,.0f}" if column.title == "Params" else f"{value:.0f}"
+    return f"{value:.{column.digits}f}"
+
+
+def _cells(table: Table, bold: Callable[[str], str], escape: Callable[[str], str]):
+    for row in table.rows:
+        cells = []
+        for index, (value, column) in enumerate(zip(row, table.columns, strict=True)):
+            text = escape(_text(value, column))
+            best = table.best(index)
+            if best is not None and isinstance(value, int | float) and value == best:
+                text = bold(text)
+            cells.append(text)
+        yield cells
+
+
+def to_markdown(table: Table) -> str:
+    lines = [f"<!-- {table.caption} -->",
+             "| " + " | ".join(c.title for c in table.columns) + " |",
+             "|" + "|".join("---" if i == 0 else "---:" for i in range(len(table.columns))) + "|"]
+    for cells in _cells(table, lambda t: f"**{t}**", lambda t: t.replace("|", "\\|")):
+        lines.append("| " + " | ".join(cells) + " |")
+    return "\n".join(lines) + "\n"
+
+
+_LATEX_SPECIAL = {"\\": r"\textbackslash{}", "&": r"\&", "%": r"\%", "$": r"\$", "#": r"\#",
+                  "_": r"\_", "{": r"\{", "}": r"\}", "~": r"\textasciitilde{}",
+                  "^": r"\textasciicircum{}"}
+
+
+def latex_escape(text: str) -> str:
+    return "".join(_LATEX_SPECIAL.get(char, char) for char in text)
+
+
+def to_latex(table: Table) -> str:
+    """A booktabs ``table`` environment (needs ``\\usepackage{booktabs}``)."""
+    spec = "l" + "c" * (len(table.columns) - 1)
+    lines = [r"\begin{table}[t]", r"\centering", r"\small",
+             rf"\caption{{{latex_escape(table.caption)}}}", rf"\begin{{tabular}}{{{spec}}}",
+             r"\toprule",
+             " & ".join(latex_escape(c.title) for c in table.columns) + r" \\", r"\midrule"]
+    for cells in _cells(table, lambda t: rf"\textbf{{{t}}}", latex_escape):
+        lines.append(" & ".join(cells) + r" \\")
+    lines += [r"\bottomrule", r"\end{tabular}", r"\end{table}"]
+    return "\n".join(lines) + "\n"
+
+
+def to_html(table: Table) -> str:
+    head = "".join(f"<th>{html.escape(c.title)}</th>" for c in table.columns)
+    body = "\n".join(
+        "    <tr>" + "".join(f"<td>{cell}</td>" for cell in cells) + "</tr>"
+        for cells in _cells(table, lambda t: f"<strong>{t}</strong>", html.escape))
+    return (f"<table>\n  <caption>{html.escape(table.caption)}</caption>\n"
+            f"  <thead><tr>{head}</tr></thead>\n  <tbody>\n{body}\n  </tbody>\n</table>\n")
+
+
+def to_csv(table: Table) -> str:
+    import csv
+    import io
+
+    buffer = io.StringIO()
+    writer = csv.writer(buffer, lineterminator="\n")
+    writer.writerow([c.title for c in table.columns])
+    for row in table.rows:
+        writer.writerow(["" if value is None else value for value in row])
+    return buffer.getvalue()
+
+
+RENDERERS = {"md": to_markdown, "latex": to_latex, "html": to_html, "csv": to_csv}
+
+
+def render(tables: Sequence[Table], fmt: str) -> str:
+    return "\n".join(RENDERERS[fmt](table) for table in tables)
+
+
+def load(paths: Sequence[str | Path]) -> list[Aggregate]:
+    rows = []
+    for path in paths:
+        rows.extend(read_rows(path))
+    return aggregate(rows)
+
+
+# ---------------------------------------------------------------------------------- plot
+
+def plot(aggs: Sequence[Aggregate], path: str | Path) -> None:
+    """Success (LIBERO) or reward (RoboIMI, one panel per task) against latency per
+    method, on a log latency axis: the paper's Fig. 1."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    panels: dict[str, list[tuple[str, float, float]]] = {}
+    for agg in aggs:
+        if agg.latency_ms_mean is None:
+            continue
+        if libero_suite(agg.env_id):
+            panels.setdefault("LIBERO success (%)", []).append(
+                (agg.method, agg.latency_ms_mean, 100.0 * agg.success_rate))
+        else:
+            panels.setdefault(f"{agg.env_id} reward", []).append(
+                (agg.method, agg.latency_ms_mean, agg.reward_mean))
+    if not panels:
+        raise ValueError("no rows with latency to plot")
+    figure, axes = plt.subplots(1, len(panels), figsize=(5 * len(panels), 4), squeeze=False)
+    for axis, (title, points) in zip(axes[0], sorted(panels.items()), strict=True):
+        for method, latency, value in points:
+            axis.scatter(latency, value, s=60)
+            axis.annotate(method, (latency, value), textcoords="offset points", xytext=(6, 4),
+                          fontsize=8)
+        axis.set_xscale("log")
+        axis.set_xlabel("inference latency (ms, log scale)")
+        axis.set_ylabel(title)
+        axis.grid(True, alpha=0.3)
+    figure.tight_layout()
+    figure.savefig(path, dpi=120)
+    plt.close(figure)

@@ -1,0 +1,56 @@
+"""Policies that misbehave on purpose, or slowly, for the harness tests.
+
+Importable as ``harness_policies:Name`` (the tests put this folder on the path of the CLI
+subprocesses and of the worker processes).
+"""
+
+from __future__ import annotations
+
+import time
+
+import numpy as np
+
+from reactvla_bench.policies.simple import HoldPolicy, ScriptedPolicy
+
+
+class RaisingPolicy(HoldPolicy):
+    """Raises on the 5th call of episodes with an odd seed."""
+
+    def reset(self, task):
+        super().reset(task)
+        self.calls, self.odd = 0, task.seed % 2 == 1
+
+    def infer(self, obs):
+        self.calls += 1
+        if self.odd and self.calls == 5:
+            raise RuntimeError("boom")
+        return super().infer(obs)
+
+
+class NaNPolicy(HoldPolicy):
+    def infer(self, obs):
+        action = super().infer(obs)
+        action[0, 3] = np.nan
+        return action
+
+
+class WrongShapePolicy(HoldPolicy):
+    def infer(self, obs):
+        return np.zeros((1, 3), dtype=np.float32)
+
+
+class ResetRaisingPolicy(HoldPolicy):
+    def reset(self, task):
+        raise ValueError("cannot start")
+
+
+class SleepyScripted(ScriptedPolicy):
+    """The scripted expert, made artificially slow: every call sleeps ``delay_ms``."""
+
+    def __init__(self, checkpoint=None, chunk: int = 1, delay_ms: float = 0.0):
+        super().__init__(checkpoint, chunk=chunk)
+        self.delay_s = delay_ms / 1000.0
+
+    def infer(self, obs):
+        time.sleep(self.delay_s)
+        return super().infer(obs)

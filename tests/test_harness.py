@@ -1,0 +1,194 @@
+"""The evaluation harness: faults become rows, workers and resume change nothing, the two
+timing modes behave as specified."""
+
+from __future__ import annotations
+
+import csv
+
+import numpy as np
+import pytest
+
+from reactvla_bench.evaluate import RunConfig, evaluate
+from reactvla_bench.harness import PolicyFault, Timing, check_chunk
+from reactvla_bench.results import COLUMNS, TIMING_COLUMNS
+from reactvla_bench.stats import percentiles_ms, wilson_interval
+
+# Columns that legitimately differ between two runs of the same episodes.
+VOLATILE = TIMING_COLUMNS | {"git_commit", "host"}
+
+
+def measured(rows):
+    return {row["seed"]: {k: v for k, v in row.items() if k not in VOLATILE} for row in rows}
+
+
+def run(tmp_path, name="r.csv", **kwargs):
+    kwargs.setdefault("env_id", "RoboIMI-Transfer-v0")
+    kwargs.setdefault("policy", "scripted")
+    kwargs.setdefault("max_steps", 120)
+    kwargs.setdefault("episodes", 3)
+    return evaluate(RunConfig(out=str(tmp_path / name), **kwargs))
+
+
+def test_rows_have_the_design_columns(tmp_path):
+    report = run(tmp_path, episodes=2)
+    with open(tmp_path / "r.csv", newline="") as handle:
+        header = next(csv.reader(handle))
+    assert header == COLUMNS
+    design = ("env_id, policy, checkpoint, episode, seed, cumulative_reward, max_reward, "
+              "success, steps, steps_to_success, inference_calls, latency_ms_mean, "
+              "latency_ms_p50, latency_ms_p95, latency_ms_p99, env_step_ms_mean, wall_s, "
+              "timing_mode, error").split(", ")
+    assert header[: len(design)] == design
+    for provenance in ("package_version", "git_commit", "mujoco_version", "torch_version",
+                       "python_version", "device", "host"):
+        assert provenance in header
+    row = report.rows[0]
+    assert row["steps"] == "120" and row["inference_calls"] == "120"
+    assert row["mujoco_version"] and row["python_version"]
+    assert [r["seed"] for r in report.rows] == ["0", "1"]
+
+
+def test_workers_do_not_change_results(tmp_path):
+    one = run(tmp_path, "one.csv", episodes=4, workers=1)
+    two = run(tmp_path, "two.csv", episodes=4, workers=2)
+    assert measured(one.rows) == measured(two.rows)
+    assert len(two.rows) == 4
+
+
+@pytest.mark.parametrize("policy, message", [
+    ("harness_policies:RaisingPolicy", "policy.infer raised RuntimeError: boom"),
+    ("harness_policies:NaNPolicy", "non-finite"),
+    ("harness_policies:WrongShapePolicy", "shape (1, 3)"),
+    ("harness_policies:ResetRaisingPolicy", "policy.reset raised ValueError"),
+])
+def test_policy_faults_are_rows_and_the_run_goes_on(tmp_path, policy, message):
+    report = run(tmp_path, policy=policy, episodes=4, max_steps=30)
+    assert len(report.rows) == 4  # every episode has its row
+    failed = [row for row in report.rows if row["error"]]
+    assert failed, "the fault must be recorded"
+    for row in failed:
+        assert message in row["error"]
+        assert row["success"] == "0"
+    if policy.endswith("RaisingPolicy") and "Reset" not in policy:
+        assert [row["seed"] for row in failed] == ["1", "3"]  # odd seeds only
+        assert all(row["error"] == "" for row in report.rows if row["seed"] in ("0", "2"))
+
+
+def test_faults_in_workers_are_rows_too(tmp_path):
+    report = run(tmp_path, policy="harness_policies:RaisingPolicy", episodes=4, workers=2,
+                 max_steps=30)
+    assert sorted(row["seed"] for row in report.rows if row["error"]) == ["1", "3"]
+
+
+def test_resume_skips_finished_episodes(tmp_path):
+    first = run(tmp_path, episodes=2)
+    assert first.played == 2
+    second = run(tmp_path, episodes=4)
+    assert second.played == 2 and len(second.rows) == 4
+    third = run(tmp_path, episodes=4)
+    assert third.played == 0
+    # Another setting is another result: nothing is skipped.
+    other = run(tmp_path, episodes=1, timing=Timing("simulated", latency_ms=40.0))
+    assert other.played == 1
+
+
+def test_partial_last_line_is_dropped_on_resume(tmp_path):
+    run(tmp_path, episodes=2)
+    path = tmp_path / "r.csv"
+    text = path.read_text()
+    path.write_text(text + text.splitlines()[-1][:25])  # a row cut short by a crash
+    report = run(tmp_path, episodes=3)
+    assert report.played == 1 and len(report.rows) == 3
+    assert path.read_text().endswith("\n")
+
+
+def test_simulated_at_zero_latency_equals_sync(tmp_path):
+    sync = run(tmp_path, "sync.csv", episodes=2, max_steps=300)
+    zero = run(tmp_path, "zero.csv", episodes=2, max_steps=300,
+               timing=Timing("simulated", latency_ms=0.0))
+    for a, b in zip(sync.rows, zero.rows, strict=True):
+        for column in ("cumulative_reward", "success", "steps", "steps_to_success",
+                       "inference_calls", "max_reward"):
+            assert a[column] == b[column], column
+        assert b["steps_during_inference"] == "0"
+
+
+def test_a_slower_policy_loses_reward_in_simulated_timing(tmp_path):
+    rewards = {}
+    for latency in (0.0, 100.0, 400.0):
+        report = run(tmp_path, f"lat{latency}.csv", episodes=1, max_steps=600,
+                     policy_kwargs={"chunk": 10}, timing=Timing("simulated", latency_ms=latency))
+        row = report.rows[0]
+        rewards[latency] = float(row["cumulative_reward"])
+        # Each call lets ceil(latency / 20 ms) control steps pass before its chunk starts.
+        lost, calls = int(row["steps_during_inference"]), int(row["inference_calls"])
+        per_call = int(np.ceil(latency / 20.0))
+        assert per_call * (calls - 1) <= lost <= per_call * calls
+    assert rewards[0.0] > rewards[100.0] > rewards[400.0]
+
+
+def test_fixed_latency_is_deterministic(tmp_path):
+    timing = Timing("simulated", latency_ms=60.0, continue_chunk=True)
+    a = run(tmp_path, "a.csv", episodes=2, timing=timing, policy_kwargs={"chunk": 10})
+    b = run(tmp_path, "b.csv", episodes=2, timing=timing, policy_kwargs={"chunk": 10})
+    assert measured(a.rows) == measured(b.rows)
+    assert int(a.rows[0]["steps_during_inference"]) > 0
+
+
+def test_measured_latency_of_a_really_slow_policy_costs_reward(tmp_path):
+    """Sleeping 60 ms a call (3 control steps) with measured latency loses reward."""
+    common = dict(episodes=1, max_steps=300, timing=Timing("simulated"))
+    fast = run(tmp_path, "fast.csv", policy="harness_policies:SleepyScripted",
+               policy_kwargs={"chunk": 10}, **common)
+    slow = run(tmp_path, "slow.csv", policy="harness_policies:SleepyScripted",
+               policy_kwargs={"chunk": 10, "delay_ms": 60.0}, **common)
+    assert float(slow.rows[0]["latency_ms_p50"]) >= 60.0
+    assert int(slow.rows[0]["steps_during_inference"]) >= 3 * int(slow.rows[0]["inference_calls"])
+    assert float(slow.rows[0]["cumulative_reward"]) < float(fast.rows[0]["cumulative_reward"])
+
+
+def test_check_chunk():
+    assert check_chunk(np.zeros(16), (16,)).shape == (1, 16)
+    assert check_chunk(np.zeros((5, 16)), (16,)).shape == (5, 16)
+    for bad in (np.zeros((0, 16)), np.zeros((2, 15)), np.zeros((1, 1, 16)), "text"):
+        with pytest.raises(PolicyFault):
+            check_chunk(bad, (16,))
+    with pytest.raises(PolicyFault, match="non-finite"):
+        check_chunk(np.full((1, 16), np.inf), (16,))
+
+
+def test_latency_statistics_leave_out_warmup_calls():
+    latencies = [1.0, 1.0, 1.0] + [0.010] * 97  # seconds: three slow warm-up calls
+    with_warmup = percentiles_ms(latencies, warmup=3)
+    assert with_warmup["p99"] == pytest.approx(10.0)
+    assert with_warmup["mean"] == pytest.approx(10.0)
+    without = percentiles_ms(latencies, warmup=0)
+    assert without["p99"] > 100.0
+    assert percentiles_ms([0.5], warmup=3)["mean"] == pytest.approx(500.0)  # too few: keep
+
+
+def test_wilson_interval():
+    low, high = wilson_interval(20, 20)
+    assert high == 1.0 and 0.83 < low < 0.84  # the classic 20/20 lower bound, 0.839
+    low, high = wilson_interval(10, 20)
+    assert low == pytest.approx(0.299, abs=1e-3) and high == pytest.approx(0.701, abs=1e-3)
+
+
+def test_hold_random_and_replay_policies(tmp_path):
+    from reactvla_bench.collect import collect
+
+    hold = run(tmp_path, "hold.csv", policy="hold", episodes=1, max_steps=50)
+    assert float(hold.rows[0]["cumulative_reward"]) == 0.0
+    rand = run(tmp_path, "rand.csv", policy="random", episodes=2, max_steps=50)
+    again = run(tmp_path, "rand2.csv", policy="random", episodes=2, max_steps=50)
+    assert measured(rand.rows) == measured(again.rows)
+    demos = tmp_path / "demos.hdf5"
+    collect("RoboIMI-Transfer-v0", 1, demos, seed=3, env_kwargs={"max_episode_steps": 250,
+                                                                  "image_size": 16},
+            progress=False)
+    replay = run(tmp_path, "replay.csv", policy="replay", checkpoint=str(demos),
+                 episodes=1, seed=3, max_steps=250)
+    scripted = run(tmp_path, "scripted.csv", episodes=1, seed=3, max_steps=250)
+    assert replay.rows[0]["cumulative_reward"] == scripted.rows[0]["cumulative_reward"]
+    assert replay.rows[0]["success"] == "1"
+    assert replay.rows[0]["checkpoint_digest"]

@@ -1,0 +1,43 @@
+"""--video and --record-rerun write real, readable recordings without changing results."""
+
+from __future__ import annotations
+
+from reactvla_bench.evaluate import RunConfig, evaluate
+
+
+def test_video_per_episode(tmp_path):
+    import imageio.v2 as imageio
+
+    config = RunConfig(policy="scripted", env_id="RoboIMI-Transfer-v0",
+                       out=str(tmp_path / "r.csv"), episodes=2, max_steps=40,
+                       video_dir=str(tmp_path / "videos"), record_episodes=1,
+                       env_kwargs={"render_size": (96, 128)})
+    report = evaluate(config)
+    videos = sorted((tmp_path / "videos").glob("*.mp4"))
+    assert [v.name for v in videos] == ["RoboIMI-Transfer-v0_scripted_seed0.mp4"]
+    reader = imageio.get_reader(videos[0])
+    count = sum(1 for _ in reader)
+    reader.close()
+    assert count == 41  # the reset frame and one per step
+    assert len(report.rows) == 2
+
+
+def test_rerun_recording_has_every_stream(tmp_path):
+    from rerun.chunk import RrdReader
+
+    config = RunConfig(policy="scripted", env_id="RoboIMI-PegSocket-v0",
+                       out=str(tmp_path / "r.csv"), episodes=1, max_steps=20,
+                       rerun_dir=str(tmp_path / "rrd"), env_kwargs={"image_size": 32})
+    plain = RunConfig(policy="scripted", env_id="RoboIMI-PegSocket-v0",
+                      out=str(tmp_path / "plain.csv"), episodes=1, max_steps=20)
+    recorded = evaluate(config).rows[0]
+    assert recorded["cumulative_reward"] == evaluate(plain).rows[0]["cumulative_reward"]
+    (path,) = (tmp_path / "rrd").glob("*.rrd")
+    chunks = RrdReader(str(path)).stream().to_chunks()
+    entities = {str(chunk.entity_path) for chunk in chunks}
+    for entity in ("/cameras/top", "/cameras/left_wrist", "/cameras/right_wrist",
+                   "/robot/state", "/robot/action", "/reward/step", "/policy/latency_ms",
+                   "/reward/peg_contacts_pin"):
+        assert entity in entities, sorted(entities)
+    rows = sum(chunk.num_rows for chunk in chunks if str(chunk.entity_path) == "/robot/action")
+    assert rows == 20
