@@ -13,7 +13,6 @@ from __future__ import annotations
 
 import math
 import time
-from collections import deque
 from dataclasses import dataclass, field
 from typing import Any, Protocol
 
@@ -74,17 +73,21 @@ def check_chunk(chunk: Any, action_shape: tuple[int, ...]) -> np.ndarray:
 
     A single action of shape ``action_shape`` is accepted as a chunk of one.
     """
-    try:
-        array = np.asarray(chunk, dtype=np.float32)
-    except (TypeError, ValueError) as error:
-        raise PolicyFault(f"policy returned a non-numeric action ({error})") from None
+    if isinstance(chunk, np.ndarray) and chunk.dtype == np.float32:
+        array = chunk  # the common case: no conversion
+    else:
+        try:
+            array = np.asarray(chunk, dtype=np.float32)
+        except (TypeError, ValueError) as error:
+            raise PolicyFault(f"policy returned a non-numeric action ({error})") from None
     if array.shape == action_shape:
         array = array[None]
-    if array.ndim != len(action_shape) + 1 or array.shape[1:] != action_shape \
-            or array.shape[0] == 0:
+    if array.shape[1:] != action_shape or array.shape[0] == 0:
         raise PolicyFault(f"policy returned shape {array.shape}, expected (K, "
                           f"{', '.join(map(str, action_shape))}) with K >= 1")
-    if not np.all(np.isfinite(array)):
+    # One reduction is cheaper than an elementwise test; the sum of finite values is finite
+    # unless it overflows, and then the exact test decides.
+    if not math.isfinite(array.sum()) and not np.isfinite(array).all():
         raise PolicyFault("policy returned non-finite actions (NaN or Inf)")
     return array
 
@@ -119,35 +122,30 @@ def run_episode(env: Any, policy: Any, env_id: str, seed: int, timing: Timing,
         recorder.on_reset(obs, info)
     period = 1.0 / task.control_hz if task.control_hz else 0.0
     shape = env.action_space.shape
-    queue: deque[np.ndarray] = deque()
-    last_action: np.ndarray | None = None
-    done = False
-
-    def step(action: np.ndarray) -> None:
-        nonlocal obs, last_action, done
-        began = time.perf_counter()
-        obs, reward, terminated, truncated, info = env.step(action)
-        outcome.env_step_s += time.perf_counter() - began
-        outcome.steps += 1
-        outcome.cumulative_reward += float(reward)
-        outcome.max_reward = reward if outcome.max_reward is None \
-            else max(outcome.max_reward, reward)
-        if info.get("is_success") and not outcome.success:
-            outcome.success = True
-            outcome.steps_to_success = outcome.steps
-        if "physics_error" in info:
-            outcome.error = f"env: {info['physics_error']}"
-        if recorder is not None:
-            recorder.on_step(outcome.steps, obs, action, float(reward), info)
-        last_action = action
-        done = terminated or truncated
+    simulated = timing.mode == "simulated" and period > 0.0
+    continue_chunk = simulated and timing.continue_chunk
 
     def delay_steps(latency_s: float) -> int:
-        if timing.mode != "simulated" or period == 0.0:
+        if not simulated:
             return 0
         used = timing.latency_ms / 1000.0 if timing.latency_ms is not None else latency_s
         return math.ceil(used / period - 1e-9)
 
+    # This loop runs once per control step: its own cost is the harness overhead that
+    # benchmarks/harness_overhead.py measures, so the counters are locals and the common
+    # path (sync, chunk in hand) is a deque pop and the env step.
+    latencies = outcome.latencies_s
+    clock = time.perf_counter
+    env_step = env.step
+    chunk = np.empty((0, *shape), dtype=np.float32)  # the chunk being executed...
+    next_row = 0  # ...and the index of its next action
+    previous: list[np.ndarray] = []  # continue_chunk: the older chunk's remainder, reversed
+    delay_left = 0  # simulated: control steps still to pass before the new chunk starts
+    last_action: np.ndarray | None = None
+    done = False
+    steps = during = 0
+    env_time = total = 0.0
+    best = -math.inf
     try:
         try:
             policy.reset(task)
@@ -155,38 +153,62 @@ def run_episode(env: Any, policy: Any, env_id: str, seed: int, timing: Timing,
             raise PolicyFault(f"policy.reset raised {type(error).__name__}: {error}") from None
         expected_delay = delay_steps(0.0)
         while not done:
-            early = timing.mode == "simulated" and timing.continue_chunk
-            if not queue or (early and len(queue) <= expected_delay):
-                began = time.perf_counter()
+            if not delay_left and (next_row == len(chunk) or (
+                    continue_chunk and len(chunk) - next_row <= expected_delay)):
+                began = clock()
                 try:
-                    chunk = policy.infer(obs)
+                    output = policy.infer(obs)
                 except Exception as error:  # noqa: BLE001
                     raise PolicyFault(
                         f"policy.infer raised {type(error).__name__}: {error}") from None
-                latency = time.perf_counter() - began
-                outcome.latencies_s.append(latency)
+                latency = clock() - began
+                latencies.append(latency)
                 if recorder is not None:
-                    recorder.on_infer(outcome.steps, latency)
-                chunk = check_chunk(chunk, shape)
-                expected_delay = delay_steps(latency)
-                for _ in range(expected_delay):
-                    if done:
-                        break
-                    if timing.continue_chunk and queue:
-                        step(queue.popleft())
-                    else:
-                        step(last_action if last_action is not None else hold_command(env))
-                    outcome.steps_during_inference += 1
-                queue.clear()
-                queue.extend(chunk)
-            if not done:
-                step(queue.popleft())
+                    recorder.on_infer(steps, latency)
+                if simulated:
+                    expected_delay = delay_left = delay_steps(latency)
+                    previous = list(chunk[next_row:][::-1]) if continue_chunk else []
+                chunk, next_row = check_chunk(output, shape), 0
+            if delay_left:  # the policy is still thinking: the robot does not wait
+                delay_left -= 1
+                during += 1
+                if previous:
+                    action = previous.pop()
+                elif last_action is not None:
+                    action = last_action
+                else:
+                    action = hold_command(env)
+            else:
+                action = chunk[next_row]
+                next_row += 1
+            began = clock()
+            obs, reward, terminated, truncated, info = env_step(action)
+            env_time += clock() - began
+            steps += 1
+            reward = float(reward)
+            total += reward
+            if reward > best:
+                best = reward
+            if info.get("is_success") and not outcome.success:
+                outcome.success = True
+                outcome.steps_to_success = steps
+            if "physics_error" in info:
+                outcome.error = f"env: {info['physics_error']}"
+            if recorder is not None:
+                recorder.on_step(steps, obs, action, reward, info)
+            last_action = action
+            done = terminated or truncated
     except PolicyFault as fault:
         outcome.error = str(fault)
         outcome.success = False
     except Exception as error:  # noqa: BLE001 - the env failing is recorded, not fatal
         outcome.error = f"env.step raised {type(error).__name__}: {error}"
         outcome.success = False
+    outcome.steps_during_inference = during
+    outcome.steps = steps
+    outcome.env_step_s = env_time
+    outcome.cumulative_reward = total
+    outcome.max_reward = best if steps else None
     if recorder is not None:
         recorder.close()
     outcome.wall_s = time.perf_counter() - start
