@@ -27,26 +27,20 @@ from datetime import datetime, timezone
 
 os.environ.setdefault("MUJOCO_GL", "egl")
 
-# Runs inside gym-aloha's interpreter; prints {"steps_per_s": ...}.
-ALOHA_SNIPPET = """
-import json, sys, time
-import gymnasium as gym
-import gym_aloha  # noqa: F401  (registers gym_aloha/*)
-steps, warmup = int(sys.argv[1]), int(sys.argv[2])
-env = gym.make("gym_aloha/AlohaInsertion-v0", obs_type="pixels_agent_pos")
-env.reset(seed=0)
-env.action_space.seed(0)
-for _ in range(warmup):
-    env.step(env.action_space.sample())
-start = time.perf_counter()
-for _ in range(steps):
-    _, _, terminated, truncated, _ = env.step(env.action_space.sample())
-    if terminated or truncated:
-        env.reset()
-elapsed = time.perf_counter() - start
-import mujoco
-print(json.dumps({"steps_per_s": steps / elapsed, "mujoco": mujoco.__version__}))
-"""
+def step_rate(env, steps: int, warmup: int) -> float:
+    """Steps per second of ``env`` under uniformly random actions, after ``warmup`` steps."""
+    env.reset(seed=0)
+    env.action_space.seed(0)
+    for _ in range(warmup):
+        env.step(env.action_space.sample())
+    start = time.perf_counter()
+    for _ in range(steps):
+        _, _, terminated, truncated, _ = env.step(env.action_space.sample())
+        if terminated or truncated:
+            env.reset()
+    elapsed = time.perf_counter() - start
+    env.close()
+    return steps / elapsed
 
 
 def roboimi_rate(env_id: str, steps: int, warmup: int, **kwargs) -> float:
@@ -54,29 +48,31 @@ def roboimi_rate(env_id: str, steps: int, warmup: int, **kwargs) -> float:
 
     import reactvla_bench  # noqa: F401
 
-    env = gym.make(env_id, max_episode_steps=10**9, **kwargs)
-    env.reset(seed=0)
-    env.action_space.seed(0)
-    for _ in range(warmup):
-        env.step(env.action_space.sample())
-    start = time.perf_counter()
-    for _ in range(steps):
-        _, _, terminated, _, _ = env.step(env.action_space.sample())
-        if terminated:
-            env.reset()
-    elapsed = time.perf_counter() - start
-    env.close()
-    return steps / elapsed
+    return step_rate(gym.make(env_id, max_episode_steps=10**9, **kwargs), steps, warmup)
+
+
+def aloha_child(steps: int, warmup: int) -> None:
+    """Runs in gym-aloha's own interpreter (this file imports nothing of ours at the top)."""
+    import gym_aloha  # noqa: F401  (registers gym_aloha/*)
+    import gymnasium as gym
+    import mujoco
+
+    env = gym.make("gym_aloha/AlohaInsertion-v0", obs_type="pixels_agent_pos")
+    rate = step_rate(env, steps, warmup)
+    print(json.dumps({"steps_per_s": rate, "mujoco": mujoco.__version__}))
 
 
 def aloha_rate(python: str, steps: int, warmup: int) -> dict:
-    out = subprocess.run([python, "-c", ALOHA_SNIPPET, str(steps), str(warmup)],
+    out = subprocess.run([python, __file__, "--aloha-child", str(steps), str(warmup)],
                          capture_output=True, text=True, check=True,
                          env={**os.environ, "MUJOCO_GL": "egl"})
     return json.loads(out.stdout.strip().splitlines()[-1])
 
 
 def main() -> None:
+    if len(sys.argv) == 4 and sys.argv[1] == "--aloha-child":
+        aloha_child(int(sys.argv[2]), int(sys.argv[3]))
+        return
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--env", default="RoboIMI-PegSocket-v0")
     parser.add_argument("--aloha-python", help="python of a venv with gym-aloha installed")

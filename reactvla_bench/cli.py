@@ -54,6 +54,14 @@ def parse_key_values(items: Sequence[str] | None, option: str) -> dict:
     return result
 
 
+def require(module: str, option: str, extra: str) -> None:
+    """UsageError naming the extra to install when ``option`` needs a missing module."""
+    import importlib.util
+
+    if importlib.util.find_spec(module) is None:
+        raise UsageError(f"{option} needs {module}: pip install 'reactvla-bench[{extra}]'")
+
+
 def cmd_list(args: argparse.Namespace) -> int:
     from .registry import policy_names
 
@@ -119,6 +127,10 @@ def cmd_run(args: argparse.Namespace) -> int:
         )
     except ValueError as error:
         raise UsageError(str(error)) from None
+    if args.video:
+        require("imageio_ffmpeg", "--video", "video")
+    if args.record_rerun:
+        require("rerun", "--record-rerun", "rerun")
     if args.latency_ms is not None and args.timing != "simulated":
         raise UsageError("--latency-ms applies to --timing simulated only")
 
@@ -171,6 +183,8 @@ def cmd_leaderboard(args: argparse.Namespace) -> int:
         raise UsageError(f"cannot read results: {error!r} is missing or malformed") from None
     if not aggregates:
         raise UsageError("the result files hold no episodes")
+    if args.plot:
+        require("matplotlib", "--plot", "plot")
     text = leaderboard.render(leaderboard.tables_for(aggregates, args.table), args.format)
     if args.out:
         Path(args.out).parent.mkdir(parents=True, exist_ok=True)

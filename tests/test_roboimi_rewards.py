@@ -20,18 +20,22 @@ def swap(pairs):
     return [(b, a) for a, b in pairs]
 
 
+def module_env(env_id: str):
+    env = gym.make(env_id, obs_mode="state").unwrapped
+    env.reset(seed=0)
+    return env
+
+
 @pytest.fixture(scope="module")
 def peg_env():
-    env = gym.make("RoboIMI-PegSocket-v0", obs_mode="state").unwrapped
-    env.reset(seed=0)
+    env = module_env("RoboIMI-PegSocket-v0")
     yield env
     env.close()
 
 
 @pytest.fixture(scope="module")
 def transfer_env():
-    env = gym.make("RoboIMI-Transfer-v0", obs_mode="state").unwrapped
-    env.reset(seed=0)
+    env = module_env("RoboIMI-Transfer-v0")
     yield env
     env.close()
 

@@ -1,0 +1,166 @@
+"""The Attention-Residual transformer backbone of ReactVLA.
+
+Attention Residuals replace the additive residual stream (paper, method section; reference:
+attnres_transformer_components.py, ``AttnResOperator``/``AttnResSubLayer``). The backbone
+keeps a list of branches, starting with the input embedding. Before sublayer ``m`` its input
+is a per-token softmax mixture of all branches so far,
+
+    h_m = sum_j alpha_{j,m} v_j,   alpha_{., m} = softmax_j(q_m . RMSNorm(v_j)),
+
+with a learned pseudo-query ``q_m`` initialised to zero (training starts from a uniform
+average) and a weightless RMSNorm on the keys. The sublayer applies its own pre-norm,
+``f_m(RMSNorm(h_m))``, and its output becomes a new branch; the backbone returns the sum of
+all branches. ``attention_residuals=False`` gives the paper's "ReactVLA-Vanilla" ablation:
+the same sublayers on a standard pre-norm additive residual stream.
+
+Attention is written as explicit matmul-softmax: PyTorch's fused scaled-dot-product kernels
+have no forward-mode AD, and the improved-Mean-Flow loss takes a JVP through this network.
+"""
+
+from __future__ import annotations
+
+import torch
+import torch.nn.functional as F
+from torch import nn
+
+
+def rms_normalize(x: torch.Tensor, eps: float) -> torch.Tensor:
+    """x / sqrt(mean(x^2) + eps) over the last dimension, with no learned scale."""
+    return x * torch.rsqrt(x.pow(2).mean(dim=-1, keepdim=True) + eps)
+
+
+class RMSNorm(nn.Module):
+    """Root-mean-square layer norm (Zhang & Sennrich, 2019) with a learned scale."""
+
+    def __init__(self, dim: int, eps: float = 1e-6):
+        super().__init__()
+        self.eps = eps
+        self.weight = nn.Parameter(torch.ones(dim))
+
+    def forward(self, x: torch.Tensor) -> torch.Tensor:
+        return rms_normalize(x, self.eps) * self.weight
+
+
+class RotaryEmbedding(nn.Module):
+    """Rotary position embedding (Su et al., 2021) over the whole token sequence."""
+
+    def __init__(self, head_dim: int, base: float = 10000.0):
+        super().__init__()
+        inv_freq = base ** (-torch.arange(0, head_dim, 2, dtype=torch.float32) / head_dim)
+        self.register_buffer("inv_freq", inv_freq, persistent=False)
+
+    def forward(self, length: int, device: torch.device, dtype: torch.dtype):
+        positions = torch.arange(length, device=device, dtype=torch.float32)
+        angles = torch.outer(positions, self.inv_freq)  # (L, head_dim / 2)
+        return angles.cos().to(dtype), angles.sin().to(dtype)
+
+
+def apply_rotary(x: torch.Tensor, cos: torch.Tensor, sin: torch.Tensor) -> torch.Tensor:
+    """Rotate channel pairs of x (B, heads, L, head_dim) by the position angles."""
+    x1, x2 = x[..., 0::2], x[..., 1::2]
+    rotated = torch.stack((x1 * cos - x2 * sin, x1 * sin + x2 * cos), dim=-1)
+    return rotated.flatten(-2)
+
+
+class Attention(nn.Module):
+    """Bidirectional multi-head (or grouped-query) self-attention with RoPE, no biases."""
+
+    def __init__(self, d_model: int, n_heads: int, n_kv_heads: int, dropout: float,
+                 rope_base: float):
+        super().__init__()
+        self.n_heads, self.n_kv_heads = n_heads, n_kv_heads
+        self.head_dim = d_model // n_heads
+        self.q = nn.Linear(d_model, n_heads * self.head_dim, bias=False)
+        self.k = nn.Linear(d_model, n_kv_heads * self.head_dim, bias=False)
+        self.v = nn.Linear(d_model, n_kv_heads * self.head_dim, bias=False)
+        self.o = nn.Linear(n_heads * self.head_dim, d_model, bias=False)
+        self.rope = RotaryEmbedding(self.head_dim, rope_base)
+        self.attn_dropout = nn.Dropout(dropout)
+        self.out_dropout = nn.Dropout(dropout)
+
+    def forward(self, x: torch.Tensor) -> torch.Tensor:
+        batch, length, _ = x.shape  # (B, L, D)
+        q = self.q(x).view(batch, length, self.n_heads, self.head_dim).transpose(1, 2)
+        k = self.k(x).view(batch, length, self.n_kv_heads, self.head_dim).transpose(1, 2)
+        v = self.v(x).view(batch, length, self.n_kv_heads, self.head_dim).transpose(1, 2)
+        cos, sin = self.rope(length, x.device, x.dtype)
+        q, k = apply_rotary(q, cos, sin), apply_rotary(k, cos, sin)  # (B, h, L, hd)
+        if self.n_kv_heads != self.n_heads:
+            repeat = self.n_heads // self.n_kv_heads
+            k, v = k.repeat_interleave(repeat, dim=1), v.repeat_interleave(repeat, dim=1)
+        scores = (q @ k.transpose(-2, -1)) * self.head_dim**-0.5  # (B, h, L, L)
+        weights = self.attn_dropout(scores.softmax(dim=-1))
+        out = (weights @ v).transpose(1, 2).reshape(batch, length, -1)  # (B, L, D)
+        return self.out_dropout(self.o(out))
+
+
+class SwiGLU(nn.Module):
+    """Gated feed-forward layer w_down(silu(w_gate x) * w_up x) (Shazeer, 2020)."""
+
+    def __init__(self, d_model: int, hidden: int, dropout: float):
+        super().__init__()
+        self.gate = nn.Linear(d_model, hidden, bias=False)
+        self.up = nn.Linear(d_model, hidden, bias=False)
+        self.down = nn.Linear(hidden, d_model, bias=False)
+        self.dropout = nn.Dropout(dropout)
+
+    def forward(self, x: torch.Tensor) -> torch.Tensor:
+        return self.dropout(self.down(F.silu(self.gate(x)) * self.up(x)))
+
+
+class DepthMixer(nn.Module):
+    """Softmax attention over depth: mixes the branches so far with a learned pseudo-query."""
+
+    def __init__(self, d_model: int, eps: float):
+        super().__init__()
+        self.eps = eps
+        self.pseudo_query = nn.Parameter(torch.zeros(d_model))  # zero: uniform at init
+
+    def weights(self, branches: torch.Tensor) -> torch.Tensor:
+        """Mixing weights (n, B, L) of branches (n, B, L, D); they sum to 1 over n."""
+        keys = rms_normalize(branches, self.eps)
+        return torch.einsum("d,nbld->nbl", self.pseudo_query, keys).softmax(dim=0)
+
+    def forward(self, branches: torch.Tensor) -> torch.Tensor:
+        return torch.einsum("nbl,nbld->bld", self.weights(branches), branches)
+
+
+class Sublayer(nn.Module):
+    """A pre-normed sublayer f(RMSNorm(h)) with its own depth mixer."""
+
+    def __init__(self, function: nn.Module, d_model: int, eps: float):
+        super().__init__()
+        self.norm = RMSNorm(d_model, eps)
+        self.function = function
+        self.mixer = DepthMixer(d_model, eps)
+
+    def forward(self, h: torch.Tensor) -> torch.Tensor:
+        return self.function(self.norm(h))
+
+
+class AttnResBackbone(nn.Module):
+    """``n_blocks`` blocks of (attention, SwiGLU), joined by Attention Residuals or, for the
+    Vanilla ablation, by additive residuals."""
+
+    def __init__(self, d_model: int, n_blocks: int, n_heads: int, n_kv_heads: int,
+                 ffn_hidden: int, dropout: float, rope_base: float, eps: float,
+                 attention_residuals: bool = True):
+        super().__init__()
+        self.attention_residuals = attention_residuals
+        layers = []
+        for _ in range(n_blocks):
+            layers.append(Sublayer(Attention(d_model, n_heads, n_kv_heads, dropout, rope_base),
+                                   d_model, eps))
+            layers.append(Sublayer(SwiGLU(d_model, ffn_hidden, dropout), d_model, eps))
+        self.sublayers = nn.ModuleList(layers)
+
+    def forward(self, x: torch.Tensor) -> torch.Tensor:
+        if not self.attention_residuals:
+            for sublayer in self.sublayers:
+                x = x + sublayer(x)
+            return x
+        branches = [x]  # v_0: the input embedding
+        for sublayer in self.sublayers:
+            h = sublayer.mixer(torch.stack(branches))  # (B, L, D)
+            branches.append(sublayer(h))
+        return torch.stack(branches).sum(dim=0)
