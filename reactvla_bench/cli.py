@@ -208,6 +208,40 @@ class Parser(argparse.ArgumentParser):
         self.exit(EXIT_USAGE, f"{self.prog}: error: {message} (see {self.prog} --help)\n")
 
 
+TRAINERS = {"reactvla": "reactvla_bench.policies.reactvla.training:train"}
+
+
+def cmd_train(args: argparse.Namespace) -> int:
+    import importlib
+    import time
+
+    if args.policy not in TRAINERS:
+        raise UsageError(f"no trainer for policy {args.policy!r}{closest(args.policy, TRAINERS)}"
+                         f"; trainable: {', '.join(TRAINERS)}")
+    for path in args.data:
+        if not Path(path).is_file():
+            raise UsageError(f"demonstration file {path!r} does not exist")
+    if args.steps < 1:
+        raise UsageError(f"--steps must be at least 1, got {args.steps}")
+    module, _, function = TRAINERS[args.policy].partition(":")
+    try:
+        train = getattr(importlib.import_module(module), function)
+    except ImportError as error:
+        raise UsageError(f"training {args.policy} needs {error.name}: "
+                         "pip install 'reactvla-bench[policies]'") from None
+    overrides = parse_key_values(args.config_kwargs, "--config-kwargs")
+    started = time.perf_counter()
+    try:
+        result = train(args.data, args.out, config_name=args.config, steps=args.steps,
+                       batch_size=args.batch_size, device=args.device, resume=args.resume,
+                       seed=args.seed, checkpoint_every=args.checkpoint_every, **overrides)
+    except (ValueError, TypeError, KeyError) as error:
+        raise UsageError(f"cannot train: {error}") from None
+    print(f"trained {result.steps} steps in {time.perf_counter() - started:.0f} s "
+          f"(final loss {result.final_loss:.4f}); checkpoint: {result.checkpoint}")
+    return 0
+
+
 def build_parser() -> argparse.ArgumentParser:
     parser = Parser(
         prog="reactvla-bench",
@@ -261,6 +295,22 @@ def build_parser() -> argparse.ArgumentParser:
     run.add_argument("--policy-kwargs", nargs="*", metavar="KEY=VALUE",
                      help="policy overrides")
     run.set_defaults(func=cmd_run)
+
+    fit = commands.add_parser("train", help="train a policy on demonstrations")
+    fit.add_argument("--policy", required=True, help="policy to train (reactvla)")
+    fit.add_argument("--data", required=True, nargs="+", help="demonstration HDF5 file(s)")
+    fit.add_argument("--out", required=True, help="checkpoint folder")
+    fit.add_argument("--config", default="small", help="named configuration (small, state, "
+                                                      "paper, tiny)")
+    fit.add_argument("--steps", type=int, default=5000, help="optimiser steps in total")
+    fit.add_argument("--batch-size", type=int, default=None, help="default: the config's")
+    fit.add_argument("--device", default="cpu")
+    fit.add_argument("--seed", type=int, default=0)
+    fit.add_argument("--checkpoint-every", type=int, default=1000)
+    fit.add_argument("--resume", action="store_true", help="continue the run saved in --out")
+    fit.add_argument("--config-kwargs", nargs="*", metavar="KEY=VALUE",
+                     help="overrides of the named configuration, e.g. n_blocks=2")
+    fit.set_defaults(func=cmd_train)
 
     board = commands.add_parser("leaderboard", help="tables and plots from result CSVs")
     board.add_argument("results", nargs="+", help="result CSVs of reactvla-bench run")

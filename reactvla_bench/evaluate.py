@@ -83,6 +83,8 @@ def env_kwargs_for(config: RunConfig, policy: Any) -> dict[str, Any]:
     """gym.make arguments: the user's, plus an obs_mode that gives the policy what it asks
     for and renders nothing more, plus what recordings need."""
     kwargs = dict(config.env_kwargs)
+    for key, value in getattr(policy, "env_kwargs", {}).items():  # e.g. the image size
+        kwargs.setdefault(key, value)
     keys = set(required_obs(policy))
     if config.rerun_dir:
         keys |= {"images", "state"}  # the recording shows every camera
@@ -164,6 +166,13 @@ class EpisodePlayer:
         self.config = config
         self.policy = build_policy(config)
         self.env = build_env(config, self.policy)
+        check = getattr(self.policy, "check_spaces", None)
+        if check is not None:  # a checkpoint trained for other spaces fails here, not per row
+            try:
+                check(self.env.observation_space, self.env.action_space, config.env_id)
+            except ValueError as error:
+                self.env.close()
+                raise SetupError(str(error)) from None
         self.digest = checkpoint_digest(config.checkpoint)
         self.params = policy_parameter_count(self.policy)
 

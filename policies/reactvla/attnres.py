@@ -50,7 +50,7 @@ class RotaryEmbedding(nn.Module):
         self.register_buffer("inv_freq", inv_freq, persistent=False)
 
     def forward(self, length: int, device: torch.device, dtype: torch.dtype):
-        positions = torch.arange(length, device=device, dtype=torch.float32)
+        positions = torch.arange(length, device=device, dtype=self.inv_freq.dtype)
         angles = torch.outer(positions, self.inv_freq)  # (L, head_dim / 2)
         return angles.cos().to(dtype), angles.sin().to(dtype)
 

@@ -125,9 +125,11 @@ SMALL = replace(
     learning_rate=3e-4, warmup_steps=200,
 )
 
-# No images at all: state and privileged object poses, for minutes-long CPU training.
+# No images at all: state and privileged object poses, for minutes-long CPU training
+# (width 128: a training step of batch 64 takes about 0.3 s on 2 CPU cores).
 STATE = replace(SMALL, name="state", vision_encoder="none", cameras=(), use_env_state=True,
-                batch_size=64)
+                d_model=128, ffn_hidden=swiglu_hidden(128), text_width=128, batch_size=64,
+                learning_rate=5e-4)
 
 # For tests: the smallest thing with every code path.
 TINY = replace(SMALL, name="tiny", d_model=32, n_blocks=2, n_heads=2, n_kv_heads=2,

@@ -1,0 +1,224 @@
+"""ReactVLA: an improved-Mean-Flow action generator on an Attention-Residual transformer.
+
+The action transformer reads the token sequence (paper, method section)
+
+    X = [phi(r), phi(t), W_c C, W_a z_t]
+
+where phi is a sinusoidal embedding followed by a linear projection (one token per time;
+reference: one projection shared by r and t), C the conditioning tokens
+[E_vis(cam_1), ..., E_vis(cam_n), E_text(instruction), E_prop(state)] and z_t the noisy
+action chunk (H x d_a). After the backbone, the last H tokens go through RMSNorm and a
+linear layer to d_a: the average velocity u(z_t, r, t | C).
+"""
+
+from __future__ import annotations
+
+import math
+from typing import Any
+
+import torch
+from torch import nn
+
+from .attnres import AttnResBackbone, RMSNorm
+from .configuration_reactvla import ReactVLAConfig
+from .encoders import InstructionEmbedding, ResNet18GN, SiglipEncoder, SmolVLMTextEncoder
+from .imf import imf_loss, sample, sample_times
+
+
+class SinusoidalTime(nn.Module):
+    """t in [0, 1] -> (B, d): [sin(t f_i), cos(t f_i)], f_i = 10000^(-i / (d/2 - 1))
+    (reference: utils.py ``SinusoidalPosEmb``; times are not scaled by 1000)."""
+
+    def __init__(self, dim: int):
+        super().__init__()
+        half = dim // 2
+        frequencies = torch.exp(-math.log(10000.0) * torch.arange(half) / max(half - 1, 1))
+        self.register_buffer("frequencies", frequencies, persistent=False)
+
+    def forward(self, t: torch.Tensor) -> torch.Tensor:
+        angles = t.to(self.frequencies.dtype)[:, None] * self.frequencies[None]  # (B, d / 2)
+        return torch.cat([angles.sin(), angles.cos()], dim=-1)
+
+
+class ActionTransformer(nn.Module):
+    """u(z_t, r, t | C): the part of ReactVLA the improved-Mean-Flow JVP goes through."""
+
+    def __init__(self, config: ReactVLAConfig):
+        super().__init__()
+        d = config.d_model
+        self.horizon = config.horizon
+        self.time_embedding = SinusoidalTime(d)
+        self.time_projection = nn.Linear(d, d)  # phi: shared by r and t
+        self.action_projection = nn.Linear(config.action_dim, d)  # W_a
+        self.embedding_dropout = nn.Dropout(config.dropout)
+        self.backbone = AttnResBackbone(
+            d, config.n_blocks, config.n_heads, config.n_kv_heads, config.ffn_hidden,
+            config.dropout, config.rope_base, config.rms_eps, config.attention_residuals)
+        self.out_norm = RMSNorm(d, config.rms_eps)
+        self.head = nn.Linear(d, config.action_dim)
+
+    def forward(self, z: torch.Tensor, r: torch.Tensor, t: torch.Tensor,
+                condition: torch.Tensor) -> torch.Tensor:
+        time_r = self.time_projection(self.time_embedding(r))[:, None]  # (B, 1, D)
+        time_t = self.time_projection(self.time_embedding(t))[:, None]  # (B, 1, D)
+        actions = self.action_projection(z)  # (B, H, D)
+        tokens = torch.cat([time_r, time_t, condition, actions], dim=1)  # (B, 2 + Tc + H, D)
+        hidden = self.backbone(self.embedding_dropout(tokens))
+        return self.head(self.out_norm(hidden[:, -self.horizon:]))  # (B, H, d_a)
+
+
+class Normalizer(nn.Module):
+    """Min-max normalisation to [-1, 1] (reference: MIN_MAX for state and actions), with the
+    dataset's statistics as buffers, so they travel inside the checkpoint."""
+
+    def __init__(self, dims: dict[str, int]):
+        super().__init__()
+        for key, dim in dims.items():
+            self.register_buffer(f"{key}_min", -torch.ones(dim))
+            self.register_buffer(f"{key}_max", torch.ones(dim))
+
+    def set_stats(self, key: str, low: torch.Tensor, high: torch.Tensor) -> None:
+        getattr(self, f"{key}_min").copy_(low)
+        getattr(self, f"{key}_max").copy_(high)
+
+    def _range(self, key: str):
+        low, high = getattr(self, f"{key}_min"), getattr(self, f"{key}_max")
+        return low, torch.clamp(high - low, min=1e-6)  # constant dims map to -1
+
+    def normalize(self, key: str, x: torch.Tensor) -> torch.Tensor:
+        low, span = self._range(key)
+        return (x - low) / span * 2.0 - 1.0
+
+    def unnormalize(self, key: str, x: torch.Tensor) -> torch.Tensor:
+        low, span = self._range(key)
+        return (x + 1.0) / 2.0 * span + low
+
+
+class ReactVLA(nn.Module):
+    """Encoders, conditioning projections and the action transformer, with the iMF loss and
+    the few-step sampler."""
+
+    def __init__(self, config: ReactVLAConfig, vision_config=None, text_config=None):
+        super().__init__()
+        if config.action_dim <= 0 or config.state_dim <= 0:
+            raise ValueError("ReactVLA config: state_dim and action_dim must be set from data")
+        self.config = config
+        d = config.d_model
+        self.vision = self._vision_encoders(config, vision_config)
+        self.text = self._text_encoder(config, text_config)
+        projections = {"prop": nn.Linear(config.state_dim, d)}  # E_prop (with bias), one token
+        if self.vision is not None:
+            width = config.vision_width if config.vision_encoder == "resnet18_gn" else \
+                next(iter(self.vision.values())).width
+            projections["vision"] = nn.Linear(width, d)
+        if self.text is not None:
+            projections["text"] = nn.Linear(self.text.width, d)
+        if config.use_env_state:
+            projections["env"] = nn.Linear(config.env_state_dim, d)
+        self.condition_projections = nn.ModuleDict(projections)  # W_c, one block a modality
+        self.transformer = ActionTransformer(config)
+        dims = {"state": config.state_dim, "action": config.action_dim}
+        if config.use_env_state:
+            dims["env_state"] = config.env_state_dim
+        self.normalizer = Normalizer(dims)
+        self.apply(self._init_weights)
+
+    @staticmethod
+    def _init_weights(module: nn.Module) -> None:
+        # Reference (imf_transformer1d.py): Linear weights N(0, 0.02), zero biases. The
+        # depth mixers' pseudo-queries stay zero, as the paper requires.
+        if isinstance(module, nn.Linear) and not isinstance(module, nn.Identity):
+            if getattr(module, "_frozen_pretrained", False):
+                return
+            nn.init.normal_(module.weight, std=0.02)
+            if module.bias is not None:
+                nn.init.zeros_(module.bias)
+
+    @staticmethod
+    def _vision_encoders(config: ReactVLAConfig, vision_config) -> nn.ModuleDict | None:
+        if config.vision_encoder == "none":
+            return None
+        if config.vision_encoder == "resnet18_gn":  # one encoder per camera
+            return nn.ModuleDict({camera: ResNet18GN() for camera in config.cameras})
+        shared = SiglipEncoder(config.vision_path, vision_config)
+        for module in shared.modules():
+            module._frozen_pretrained = True
+        return nn.ModuleDict({"shared": shared})
+
+    @staticmethod
+    def _text_encoder(config: ReactVLAConfig, text_config) -> nn.Module | None:
+        if config.text_encoder == "none":
+            return None
+        if config.text_encoder == "instruction_embedding":
+            return InstructionEmbedding(config.instructions, config.text_width)
+        encoder = SmolVLMTextEncoder(config.text_path, text_config, config.max_text_tokens)
+        for module in encoder.modules():
+            module._frozen_pretrained = True
+        return encoder
+
+    # ------------------------------------------------------------------------- parameters
+
+    def parameter_counts(self) -> dict[str, int]:
+        """Parameters of the action head (transformer and projections) and of each encoder."""
+        def count(module: nn.Module | None) -> int:
+            return sum(p.numel() for p in module.parameters()) if module is not None else 0
+
+        return {
+            "action_head": count(self.transformer) + count(self.condition_projections),
+            "vision_encoder": count(self.vision),
+            "text_encoder": count(self.text),
+            "total": count(self),
+        }
+
+    # --------------------------------------------------------------------------- encoding
+
+    def encode(self, batch: dict[str, Any]) -> torch.Tensor:
+        """Conditioning tokens W_c C, (B, Tc, D), from an observation batch: ``state`` (B, S),
+        ``images`` {camera: (B, 3, H, W) in [0, 1]}, ``instruction`` [str] * B, and
+        ``env_state`` (B, E) where the config uses it."""
+        state = batch["state"]
+        device = state.device
+        tokens = []
+        if self.vision is not None:
+            for camera in self.config.cameras:
+                encoder = self.vision[camera] if camera in self.vision else self.vision["shared"]
+                tokens.append(self.condition_projections["vision"](
+                    encoder(batch["images"][camera])))  # (B, tokens, D)
+        if self.text is not None:
+            tokens.append(self.condition_projections["text"](
+                self.text(list(batch["instruction"]), device)))
+        tokens.append(self.condition_projections["prop"](
+            self.normalizer.normalize("state", state))[:, None])
+        if self.config.use_env_state:
+            tokens.append(self.condition_projections["env"](
+                self.normalizer.normalize("env_state", batch["env_state"]))[:, None])
+        return torch.cat(tokens, dim=1)
+
+    def velocity(self, condition: torch.Tensor):
+        """u(., r, t | C) with the conditioning closed over: the function the JVP takes."""
+        return lambda z, r, t: self.transformer(z, r, t, condition)
+
+    # ---------------------------------------------------------------------- train and act
+
+    def loss(self, batch: dict[str, Any], generator: torch.Generator | None = None):
+        """The iMF loss (``imf.imf_loss``) of a batch with ``actions`` (B, H, d_a)."""
+        actions = self.normalizer.normalize("action", batch["actions"])
+        condition = self.encode(batch)
+        batch_size = actions.shape[0]
+        r, t = sample_times(batch_size, self.config.time_mu, self.config.time_sigma,
+                            self.config.flow_matching_fraction, generator, actions.device)
+        noise = torch.randn(actions.shape, generator=generator, device=actions.device)
+        return imf_loss(self.velocity(condition), actions, noise, r, t, self.config.loss,
+                        self.config.huber_delta)
+
+    @torch.no_grad()
+    def generate(self, batch: dict[str, Any], steps: int | None = None,
+                 noise: torch.Tensor | None = None,
+                 generator: torch.Generator | None = None) -> torch.Tensor:
+        """An unnormalised action chunk (B, H, d_a); the observation is encoded once."""
+        condition = self.encode(batch)
+        shape = (condition.shape[0], self.config.horizon, self.config.action_dim)
+        if noise is None:
+            noise = torch.randn(shape, generator=generator, device=condition.device)
+        chunk = sample(self.velocity(condition), noise, steps or self.config.inference_steps)
+        return self.normalizer.unnormalize("action", chunk)

@@ -1,0 +1,92 @@
+"""Training samples from demonstration HDF5 files (the robomimic layout of ``demos.py``).
+
+A sample is the observation at step t and the action chunk t .. t + H - 1; a chunk that runs
+past the end of its demo repeats the demo's last action (the robot holds), as Diffusion
+Policy's edge padding does. Everything is loaded into memory once: 50 RoboIMI demos of 400
+steps with three 96x96 cameras take about 1.7 GB.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from pathlib import Path
+
+import h5py
+import numpy as np
+import torch
+import torch.nn.functional as F
+
+
+@dataclass
+class DemoDataset:
+    states: torch.Tensor  # (N, S) float32
+    actions: torch.Tensor  # (N, A) float32
+    env_states: torch.Tensor | None  # (N, E)
+    images: dict[str, torch.Tensor]  # camera -> (N, 3, H, W) uint8
+    chunk_index: torch.Tensor  # (N, H) long: the rows of each sample's action chunk
+    instructions: list[str]  # per sample
+    env_id: str
+
+    def __len__(self) -> int:
+        return self.states.shape[0]
+
+    def batch(self, indices: torch.Tensor, device: torch.device | str = "cpu") -> dict:
+        batch = {
+            "state": self.states[indices].to(device),
+            "actions": self.actions[self.chunk_index[indices]].to(device),  # (B, H, A)
+            "instruction": [self.instructions[i] for i in indices.tolist()],
+            "images": {camera: frames[indices].to(device).float() / 255.0
+                       for camera, frames in self.images.items()},
+        }
+        if self.env_states is not None:
+            batch["env_state"] = self.env_states[indices].to(device)
+        return batch
+
+
+def resize_frames(frames: np.ndarray, size: int) -> torch.Tensor:
+    """(T, H, W, 3) uint8 -> (T, 3, size, size) uint8, area-averaged when shrinking."""
+    tensor = torch.from_numpy(frames).permute(0, 3, 1, 2)
+    if tensor.shape[-1] == size and tensor.shape[-2] == size:
+        return tensor.contiguous()
+    resized = F.interpolate(tensor.float(), size=(size, size), mode="area")
+    return resized.round().clamp(0, 255).to(torch.uint8)
+
+
+def load_demos(paths: list[str | Path], horizon: int, cameras: tuple[str, ...] = (),
+               image_size: int = 96, use_env_state: bool = False) -> DemoDataset:
+    states, actions, env_states, chunk_rows, instructions = [], [], [], [], []
+    images: dict[str, list[torch.Tensor]] = {camera: [] for camera in cameras}
+    offset, env_id = 0, ""
+    for path in paths:
+        with h5py.File(path, "r") as file:
+            data = file["data"]
+            env_id = env_id or str(data.attrs.get("env_id", ""))
+            instruction = str(data.attrs.get("instruction", ""))
+            names = sorted((n for n in data if n.startswith("demo_")),
+                           key=lambda n: int(n.split("_")[1]))
+            if not names:
+                raise ValueError(f"{path} holds no demos")
+            for name in names:
+                group = data[name]
+                length = int(group["actions"].shape[0])
+                states.append(torch.from_numpy(group["obs/state"][()].astype(np.float32)))
+                actions.append(torch.from_numpy(group["actions"][()].astype(np.float32)))
+                if use_env_state:
+                    if "env_state" not in group["obs"]:
+                        raise ValueError(f"{path}:{name} has no obs/env_state")
+                    env_states.append(torch.from_numpy(
+                        group["obs/env_state"][()].astype(np.float32)))
+                for camera in cameras:
+                    if camera not in group["obs"]:
+                        raise ValueError(f"{path}:{name} has no camera {camera!r}")
+                    images[camera].append(resize_frames(group["obs"][camera][()], image_size))
+                steps = torch.arange(length)[:, None] + torch.arange(horizon)[None]
+                chunk_rows.append(offset + steps.clamp(max=length - 1))
+                instructions += [instruction] * length
+                offset += length
+    return DemoDataset(
+        states=torch.cat(states), actions=torch.cat(actions),
+        env_states=torch.cat(env_states) if use_env_state else None,
+        images={camera: torch.cat(frames) for camera, frames in images.items()},
+        chunk_index=torch.cat(chunk_rows), instructions=instructions, env_id=env_id,
+    )
