@@ -32,7 +32,7 @@ SMOLVLM_TEXT = LlamaConfig(vocab_size=49155, hidden_size=2048, intermediate_size
                            num_hidden_layers=24, num_attention_heads=32,
                            num_key_value_heads=32)
 TINY_SIGLIP = SiglipVisionConfig(hidden_size=64, intermediate_size=128, num_hidden_layers=1,
-                                 num_attention_heads=2, image_size=256, patch_size=16)
+                                 num_attention_heads=2, image_size=64, patch_size=16)
 TINY_TEXT = LlamaConfig(vocab_size=256, hidden_size=64, intermediate_size=128,
                         num_hidden_layers=1, num_attention_heads=2, num_key_value_heads=2)
 
@@ -42,7 +42,7 @@ def count(module: torch.nn.Module) -> int:
 
 
 def main() -> None:
-    config = PAPER.with_overrides(state_dim=16, action_dim=16)
+    config = PAPER.with_overrides(state_dim=16, action_dim=16, image_size=64)
     with torch.device("meta"):
         siglip = count(SiglipVisionModel(SIGLIP2_SO400M))
         text = count(LlamaModel(SMOLVLM_TEXT))
@@ -60,7 +60,7 @@ def main() -> None:
     print(f"total with those encoders: {head + siglip + text:,} "
           f"(the paper reports 0.39B for its whole model)")
     batch = {"state": torch.randn(2, 16), "instruction": ["insert the peg"] * 2,
-             "images": {c: torch.rand(2, 3, 256, 256) for c in config.cameras},
+             "images": {c: torch.rand(2, 3, 64, 64) for c in config.cameras},
              "actions": torch.randn(2, 16, 16)}
     tokens = model.encode(batch).shape[1]
     model.eval()

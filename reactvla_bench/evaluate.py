@@ -10,6 +10,7 @@ from __future__ import annotations
 import inspect
 import json
 import multiprocessing as mp
+import os
 import queue as queue_module
 import signal
 from collections.abc import Callable, Iterator
@@ -190,6 +191,10 @@ class EpisodePlayer:
 
 def _worker(config: RunConfig, tasks: mp.Queue, results: mp.Queue, worker_id: int) -> None:
     signal.signal(signal.SIGINT, signal.SIG_IGN)  # the parent handles Ctrl-C
+    # Share the cores: W workers each running a multi-threaded policy on every core would
+    # oversubscribe the machine and slow all of them. Read when the policy imports torch.
+    os.environ.setdefault("OMP_NUM_THREADS", str(max(1, (os.cpu_count() or 1)
+                                                     // config.workers)))
     try:
         player = EpisodePlayer(config)
     except Exception as error:  # noqa: BLE001

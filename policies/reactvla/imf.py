@@ -89,23 +89,20 @@ def flow_matching_loss(velocity_fn: VelocityFn, x: torch.Tensor, noise: torch.Te
 
 
 @torch.no_grad()
-def sample(velocity_fn: VelocityFn, noise: torch.Tensor, steps: int) -> torch.Tensor:
+def sample(velocity_fn: VelocityFn, noise: torch.Tensor, steps: int,
+           instantaneous: bool = False) -> torch.Tensor:
     """Few-step Mean Flow sampling on the grid 1 -> ... -> 0 (paper: 2 steps, 1 -> 0.5 -> 0):
-    z_r = z_t - (t - r) u(z_t, r, t)."""
+    z_r = z_t - (t - r) u(z_t, r, t). With ``instantaneous``, each step uses u(z_t, t, t)
+    instead: Euler integration of the instantaneous velocity, the flow-matching sampler."""
     z = noise
     grid = torch.linspace(1.0, 0.0, steps + 1, device=noise.device)
     ones = torch.ones(noise.shape[0], device=noise.device)
     for t, r in zip(grid[:-1], grid[1:], strict=True):
-        z = z - (t - r) * velocity_fn(z, ones * r, ones * t)
+        start = t if instantaneous else r
+        z = z - (t - r) * velocity_fn(z, ones * start, ones * t)
     return z
 
 
-@torch.no_grad()
 def sample_euler(velocity_fn: VelocityFn, noise: torch.Tensor, steps: int) -> torch.Tensor:
-    """Euler integration of the instantaneous velocity u(z, t, t): the flow-matching sampler."""
-    z = noise
-    grid = torch.linspace(1.0, 0.0, steps + 1, device=noise.device)
-    ones = torch.ones(noise.shape[0], device=noise.device)
-    for t, r in zip(grid[:-1], grid[1:], strict=True):
-        z = z - (t - r) * velocity_fn(z, ones * t, ones * t)
-    return z
+    """Flow matching's sampler: ``steps`` Euler steps of u(z, t, t)."""
+    return sample(velocity_fn, noise, steps, instantaneous=True)

@@ -117,7 +117,7 @@ def train(data: list[str], out: str, config_name: str = "small", steps: int = 50
         optimizer.step()
         scheduler.step()
         update_ema(ema, model, config.ema_decay, step)
-        loss_value = float(terms.loss)
+        loss_value = terms.loss.item()
         bar.set_postfix(loss=f"{loss_value:.4f}", lr=f"{scheduler.get_last_lr()[0]:.2e}")
         if (step + 1) % checkpoint_every == 0 and step + 1 < steps:
             save(step + 1)
