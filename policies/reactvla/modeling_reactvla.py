@@ -127,7 +127,7 @@ class ReactVLA(nn.Module):
     def _init_weights(module: nn.Module) -> None:
         # Reference (imf_transformer1d.py): Linear weights N(0, 0.02), zero biases. The
         # depth mixers' pseudo-queries stay zero, as the paper requires.
-        if isinstance(module, nn.Linear) and not isinstance(module, nn.Identity):
+        if isinstance(module, nn.Linear):
             if getattr(module, "_frozen_pretrained", False):
                 return
             nn.init.normal_(module.weight, std=0.02)
