@@ -23,7 +23,7 @@ import gymnasium as gym
 from .harness import EpisodeOutcome, Timing, run_episode
 from .policies.base import obs_mode_for, required_obs
 from .registry import make_policy
-from .results import ResultsFile, checkpoint_digest, provenance, resume_key
+from .results import ResultsFile, checkpoint_digest, format_value, provenance, resume_key
 from .stats import percentiles_ms
 
 
@@ -260,8 +260,9 @@ def _play_in_workers(config: RunConfig, episodes: list[int],
 
 
 def crash_row(config: RunConfig, episode: int, error: str) -> dict[str, Any]:
-    outcome = EpisodeOutcome(error=error)
-    return make_row(config, checkpoint_digest(config.checkpoint), episode, outcome, None)
+    """The row of an episode whose worker died (rare: the checkpoint is hashed only then)."""
+    return make_row(config, checkpoint_digest(config.checkpoint), episode,
+                    EpisodeOutcome(error=error), None)
 
 
 def play(config: RunConfig, episodes: list[int],
@@ -303,11 +304,10 @@ def evaluate(config: RunConfig, on_row: Callable[[dict[str, Any]], None] | None 
     digest = checkpoint_digest(config.checkpoint)
     key_fields = episode_key_fields(config, digest)
 
-    def key(episode: int) -> tuple[str, ...]:
-        from .results import format_value
+    formatted = {name: format_value(value) for name, value in key_fields.items()}
 
-        row = {name: format_value(value) for name, value in key_fields.items()}
-        return resume_key({**row, "seed": str(config.seed + episode)})
+    def key(episode: int) -> tuple[str, ...]:
+        return resume_key({**formatted, "seed": str(config.seed + episode)})
 
     done = results.finished_keys()
     pending = [episode for episode in range(config.episodes) if key(episode) not in done]

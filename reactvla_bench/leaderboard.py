@@ -155,11 +155,11 @@ def _text(value: str | float | None, column: Column) -> str:
 
 
 def _cells(table: Table, bold: Callable[[str], str], escape: Callable[[str], str]):
+    bests = [table.best(index) for index in range(len(table.columns))]  # once per column
     for row in table.rows:
         cells = []
-        for index, (value, column) in enumerate(zip(row, table.columns, strict=True)):
+        for value, column, best in zip(row, table.columns, bests, strict=True):
             text = escape(_text(value, column))
-            best = table.best(index)
             if best is not None and isinstance(value, int | float) and value == best:
                 text = bold(text)
             cells.append(text)
