@@ -62,7 +62,7 @@ def main() -> None:
     print("| env | episodes | control steps | exceptions | non-finite steps | physics errors "
           "| wall s |")
     print("|---|---|---|---|---|---|---|")
-    for env_id in env_ids():
+    for env_id in [e for e in env_ids() if e.startswith("RoboIMI-")]:
         start = time.perf_counter()
         c = stress(env_id, args.episodes, args.seed)
         print(f"| {env_id} | {c['episodes']} | {c['steps']} | {c['exceptions']} | "

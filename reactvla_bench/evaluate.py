@@ -36,7 +36,7 @@ class RunConfig:
     out: str
     checkpoint: str | None = None
     episodes: int = 100
-    seed: int = 0
+    seed: int | None = None  # None: the env's protocol (LIBERO) or 0, then one per episode
     workers: int = 1
     device: str = "cpu"
     max_steps: int | None = None
@@ -58,6 +58,43 @@ class RunConfig:
 
 class SetupError(Exception):
     """The env or the policy cannot be built from the configuration."""
+
+
+# ------------------------------------------------------------------- episodes and seeds
+
+def libero_protocol(config: RunConfig):
+    """The LIBERO protocol of a LIBERO run, else None (no LIBERO import needed)."""
+    from .registry import is_libero
+
+    if not is_libero(config.env_id):
+        return None
+    from .envs.libero_wrappers.protocols import get_protocol
+
+    return get_protocol(config.env_kwargs.get("protocol", "lerobot"))
+
+
+def episode_seed(config: RunConfig, episode: int) -> int:
+    """Episode i's reset seed. RoboIMI: seed + i. LIBERO: its protocol's rule (lerobot:
+    1000 + i; openvla: 7 for every episode), with ``seed`` replacing the first seed."""
+    protocol = libero_protocol(config)
+    if protocol is None:
+        return (config.seed or 0) + episode
+    first = protocol.first_seed if config.seed is None else config.seed
+    return first if protocol.same_seed else first + episode
+
+
+def episode_fields(config: RunConfig, episode: int) -> dict[str, Any]:
+    """What, besides the settings, identifies episode i: its seed and, on LIBERO, the task,
+    the initial state (i mod 50, as LeRobot and OpenVLA index them) and the protocol."""
+    fields: dict[str, Any] = {"seed": episode_seed(config, episode), "task_id": None,
+                              "init_state_id": None, "protocol": None}
+    protocol = libero_protocol(config)
+    if protocol is not None:
+        from .envs.libero_wrappers.protocols import INIT_STATES_PER_TASK
+
+        fields.update(task_id=config.env_kwargs.get("task_id", 0),
+                      init_state_id=episode % INIT_STATES_PER_TASK, protocol=protocol.name)
+    return fields
 
 
 # ----------------------------------------------------------------------- building the parts
@@ -130,7 +167,7 @@ def make_row(config: RunConfig, digest: str, episode: int, outcome: EpisodeOutco
         **episode_key_fields(config, digest),
         "checkpoint": config.checkpoint or "",
         "episode": episode,
-        "seed": config.seed + episode,
+        **episode_fields(config, episode),
         "cumulative_reward": outcome.cumulative_reward,
         "max_reward": outcome.max_reward,
         "success": outcome.success,
@@ -181,8 +218,11 @@ class EpisodePlayer:
         from .recording import recorder_for
 
         recorder = recorder_for(self.config, self.env, episode)
-        outcome = run_episode(self.env, self.policy, self.config.env_id,
-                              self.config.seed + episode, self.config.timing, recorder)
+        fields = episode_fields(self.config, episode)
+        options = None if fields["init_state_id"] is None else {
+            "init_state_id": fields["init_state_id"]}
+        outcome = run_episode(self.env, self.policy, self.config.env_id, fields["seed"],
+                              self.config.timing, recorder, options)
         return make_row(self.config, self.digest, episode, outcome, self.params)
 
     def close(self) -> None:
@@ -307,7 +347,9 @@ def evaluate(config: RunConfig, on_row: Callable[[dict[str, Any]], None] | None 
     formatted = {name: format_value(value) for name, value in key_fields.items()}
 
     def key(episode: int) -> tuple[str, ...]:
-        return resume_key({**formatted, "seed": str(config.seed + episode)})
+        fields = {name: format_value(value)
+                  for name, value in episode_fields(config, episode).items()}
+        return resume_key({**formatted, **fields})
 
     done = results.finished_keys()
     pending = [episode for episode in range(config.episodes) if key(episode) not in done]
@@ -326,5 +368,5 @@ def evaluate(config: RunConfig, on_row: Callable[[dict[str, Any]], None] | None 
         interrupted = True
     wanted = {key(episode) for episode in range(config.episodes)}
     rows = [row for row in results.rows() if resume_key(row) in wanted]
-    rows.sort(key=lambda row: int(row["seed"]))
+    rows.sort(key=lambda row: (int(row["seed"]), int(row["episode"])))
     return RunReport(rows=rows, played=played, interrupted=interrupted)

@@ -101,15 +101,17 @@ def hold_command(env: Any) -> np.ndarray:
 
 
 def run_episode(env: Any, policy: Any, env_id: str, seed: int, timing: Timing,
-                recorder: Recorder | None = None) -> EpisodeOutcome:
-    """Roll ``policy`` out for one episode of ``env`` from ``reset(seed=seed)``.
+                recorder: Recorder | None = None,
+                reset_options: dict | None = None) -> EpisodeOutcome:
+    """Roll ``policy`` out for one episode of ``env`` from ``reset(seed=seed,
+    options=reset_options)`` (LIBERO: ``{"init_state_id": k}``).
 
     Never raises for a policy's misbehaviour: the episode ends and ``error`` says why.
     """
     outcome = EpisodeOutcome()
     start = time.perf_counter()
     raw = env.unwrapped
-    obs, info = env.reset(seed=seed)
+    obs, info = env.reset(seed=seed, options=reset_options)
     task = TaskSpec(
         env_id=env_id,
         instruction=info.get("instruction", getattr(raw, "instruction", "")),

@@ -125,7 +125,14 @@ class Recorders:
 
 
 def episode_stem(config: Any, episode: int) -> str:
-    return f"{config.env_id}_{config.policy.replace(':', '.')}_seed{config.seed + episode}"
+    from .evaluate import episode_fields
+
+    fields = episode_fields(config, episode)
+    policy = config.policy.replace(":", ".")
+    if fields["task_id"] is None:
+        return f"{config.env_id}_{policy}_seed{fields['seed']}"
+    # LIBERO: one seed may serve every episode, so the task and the episode name the file
+    return f"{config.env_id}_task{fields['task_id']}_{policy}_ep{episode}_seed{fields['seed']}"
 
 
 def recorder_for(config: Any, env: Any, episode: int) -> Recorders | None:

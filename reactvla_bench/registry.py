@@ -32,22 +32,36 @@ ROBOIMI_ENVS = {
 }
 
 
+LIBERO_ENTRY_POINT = "reactvla_bench.envs.libero_wrappers.env:LiberoEnv"
+
+
+def libero_suites() -> dict[str, str]:
+    """env id -> LIBERO suite name (no LIBERO import: it is an optional dependency)."""
+    from .envs.libero_wrappers.protocols import SUITES
+
+    return SUITES
+
+
 def register_envs() -> None:
     """Register every environment id; safe to call more than once."""
     for env_id, kwargs in ROBOIMI_ENVS.items():
-        if env_id in gym.registry:
-            continue
-        gym.register(
-            id=env_id,
-            entry_point=ROBOIMI_ENTRY_POINT,
-            kwargs=kwargs,
-            max_episode_steps=ROBOIMI_HORIZON,
-        )
+        if env_id not in gym.registry:
+            gym.register(id=env_id, entry_point=ROBOIMI_ENTRY_POINT, kwargs=kwargs,
+                         max_episode_steps=ROBOIMI_HORIZON)
+    for env_id, suite in libero_suites().items():
+        # No TimeLimit: the step limit depends on the suite and the protocol, so the env
+        # truncates itself (LiberoEnv.max_steps).
+        if env_id not in gym.registry:
+            gym.register(id=env_id, entry_point=LIBERO_ENTRY_POINT, kwargs={"suite": suite})
 
 
 def env_ids() -> list[str]:
     """The environment ids this package registers."""
-    return list(ROBOIMI_ENVS)
+    return [*ROBOIMI_ENVS, *libero_suites()]
+
+
+def is_libero(env_id: str) -> bool:
+    return env_id in libero_suites()
 
 
 def make_expert_for(env_id: str):

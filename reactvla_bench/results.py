@@ -36,6 +36,9 @@ SETTINGS = [
     "warmup_calls",  # calls left out of the latency statistics (still executed)
     "policy_params",  # parameter count, where the policy reports one
     "checkpoint_digest", "policy_kwargs", "env_kwargs", "max_steps",
+    "task_id",  # suites of several tasks (LIBERO): the task's index in its suite
+    "init_state_id",  # LIBERO: which of the task's fixed initial states the episode began in
+    "protocol",  # LIBERO: the evaluation protocol (lerobot, openvla)
 ]
 PROVENANCE = [
     "package_version", "git_commit", "mujoco_version", "torch_version", "python_version",
@@ -49,7 +52,8 @@ TIMING_COLUMNS = {
 }
 # What identifies an episode's result: the same key means the same (deterministic) episode.
 RESUME_KEY = ("env_id", "policy", "checkpoint_digest", "seed", "timing_mode",
-              "latency_ms_fixed", "continue_chunk", "policy_kwargs", "env_kwargs", "max_steps")
+              "latency_ms_fixed", "continue_chunk", "policy_kwargs", "env_kwargs", "max_steps",
+              "task_id", "init_state_id", "protocol")
 
 
 def resume_key(row: Mapping[str, Any]) -> tuple[str, ...]:
@@ -127,13 +131,30 @@ class ResultsFile:
                 handle.seek(0)
                 data = handle.read()
                 header = data.split(b"\n", 1)[0] + b"\n"
-                if header.decode(errors="replace") != self._line(COLUMNS):
-                    raise ValueError(f"{self.path} is not a reactvla-bench result file of "
-                                     "this version (its header differs)")
                 if not data.endswith(b"\n"):
-                    handle.truncate(data.rfind(b"\n") + 1)
+                    data = data[: data.rfind(b"\n") + 1]
+                    handle.truncate(len(data))
+                if header.decode(errors="replace") != self._line(COLUMNS):
+                    self._upgrade(handle, data)
             handle.flush()
             os.fsync(handle.fileno())
+
+    def _upgrade(self, handle, data: bytes) -> None:
+        """Rewrite a file of an older version (its columns a subset of ours) with this
+        version's header, the new columns empty; anything else is refused."""
+        reader = csv.reader(io.StringIO(data.decode()))
+        old = next(reader)
+        if not set(old) <= set(COLUMNS) or "env_id" not in old:
+            raise ValueError(f"{self.path} is not a reactvla-bench result file (its header "
+                             "has columns this version does not know)")
+        lines = [self._line(COLUMNS)]
+        for values in reader:
+            if len(values) == len(old):
+                row = dict(zip(old, values, strict=True))
+                lines.append(self._line(row.get(column, "") for column in COLUMNS))
+        handle.seek(0)
+        handle.truncate()
+        handle.write("".join(lines).encode())
 
     def _locked(self, mode: str):
         handle = open(self.path, mode)

@@ -55,6 +55,7 @@ class Aggregate:
     checkpoint: str
     timing: str  # "" for sync, else e.g. "simulated 100 ms"
     kwargs: str  # the policy overrides, e.g. "sampler=ddim, inference_steps=10"
+    protocol: str  # LIBERO's evaluation protocol ("lerobot", "openvla"); "" elsewhere
     episodes: int
     errors: int
     reward_mean: float
@@ -79,6 +80,8 @@ class Aggregate:
             label += f" ({'; '.join(details)})"
         if self.timing:
             label += f" [{self.timing}]"
+        if self.protocol:
+            label += f" [{self.protocol} protocol]"
         return label
 
     @property
@@ -87,15 +90,15 @@ class Aggregate:
 
 
 def aggregate(rows: list[Mapping[str, str]]) -> list[Aggregate]:
-    """One aggregate per (env, policy, checkpoint, overrides, timing), in first-seen
-    order."""
-    groups: dict[tuple[str, str, str, str, str], list[Mapping[str, str]]] = {}
+    """One aggregate per (env, policy, checkpoint, overrides, timing, protocol), in
+    first-seen order; the tasks of a LIBERO suite pool into one."""
+    groups: dict[tuple[str, ...], list[Mapping[str, str]]] = {}
     for row in rows:
         key = (row["env_id"], row["policy"], row["checkpoint"], kwargs_label(row),
-               timing_label(row))
+               timing_label(row), row.get("protocol") or "")
         groups.setdefault(key, []).append(row)
     result = []
-    for (env_id, policy, checkpoint, kwargs, timing), members in groups.items():
+    for (env_id, policy, checkpoint, kwargs, timing, protocol), members in groups.items():
         rewards = _floats(members, "cumulative_reward")
         successes = sum(int(row["success"]) for row in members)
         calls = [measured_calls(row) for row in members if row.get("latency_ms_mean")]
@@ -109,7 +112,7 @@ def aggregate(rows: list[Mapping[str, str]]) -> list[Aggregate]:
         mean, std = mean_std(rewards)
         result.append(Aggregate(
             env_id=env_id, policy=policy, checkpoint=checkpoint, kwargs=kwargs, timing=timing,
-            episodes=len(members),
+            protocol=protocol, episodes=len(members),
             errors=sum(1 for row in members if row.get("error")),
             reward_mean=mean, reward_std=std, successes=successes,
             success_ci=wilson_interval(successes, len(members)),

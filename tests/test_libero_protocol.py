@@ -1,0 +1,140 @@
+"""LIBERO's protocols, episode seeds, the non-interactive config and the result columns:
+everything of the LIBERO integration that does not need LIBERO installed."""
+
+from __future__ import annotations
+
+import os
+import subprocess
+import sys
+import textwrap
+
+import pytest
+
+from reactvla_bench.envs.libero_wrappers import loader
+from reactvla_bench.envs.libero_wrappers.protocols import PROTOCOLS, SUITE_TASKS, SUITES
+from reactvla_bench.evaluate import RunConfig, episode_fields
+from reactvla_bench.results import COLUMNS, ResultsFile, read_rows
+
+
+def test_the_protocols_step_limits_and_seeds():
+    lerobot, openvla = PROTOCOLS["lerobot"], PROTOCOLS["openvla"]
+    assert [lerobot.max_steps[s] for s in SUITES.values()] == [280, 280, 300, 520, 400]
+    assert [openvla.max_steps[s] for s in SUITES.values()] == [220, 280, 300, 520, 400]
+    assert lerobot.settle_steps == openvla.settle_steps == 10
+    assert (lerobot.episodes_per_task, openvla.episodes_per_task) == (10, 50)
+    assert [lerobot.seed(i) for i in range(3)] == [1000, 1001, 1002]
+    assert [openvla.seed(i) for i in range(3)] == [7, 7, 7]
+    assert set(SUITE_TASKS) == set(SUITES.values())
+
+
+def test_episode_fields_follow_the_protocol():
+    config = RunConfig(policy="random", env_id="LIBERO-Spatial-v0", out="x.csv",
+                       env_kwargs={"task_id": 3, "protocol": "openvla"})
+    fields = [episode_fields(config, i) for i in (0, 1, 50, 51)]
+    assert [f["seed"] for f in fields] == [7, 7, 7, 7]  # one seed: the init state varies
+    assert [f["init_state_id"] for f in fields] == [0, 1, 0, 1]
+    assert {f["task_id"] for f in fields} == {3} and {f["protocol"] for f in fields} == {
+        "openvla"}
+    lerobot = RunConfig(policy="random", env_id="LIBERO-Goal-v0", out="x.csv")
+    assert [episode_fields(lerobot, i)["seed"] for i in (0, 9)] == [1000, 1009]
+    assert episode_fields(lerobot, 0)["protocol"] == "lerobot"
+    chosen = RunConfig(policy="random", env_id="LIBERO-Goal-v0", out="x.csv", seed=5)
+    assert [episode_fields(chosen, i)["seed"] for i in (0, 2)] == [5, 7]
+    roboimi = RunConfig(policy="random", env_id="RoboIMI-Transfer-v0", out="x.csv", seed=4)
+    assert episode_fields(roboimi, 2) == {"seed": 6, "task_id": None, "init_state_id": None,
+                                          "protocol": None}
+
+
+def test_an_unknown_protocol_is_a_clear_error():
+    config = RunConfig(policy="random", env_id="LIBERO-Goal-v0", out="x.csv",
+                       env_kwargs={"protocol": "mine"})
+    with pytest.raises(ValueError, match="unknown LIBERO protocol 'mine'"):
+        episode_fields(config, 0)
+
+
+UPSTREAM_INIT = textwrap.dedent('''
+    import os
+    path = os.environ.get("LIBERO_CONFIG_PATH", os.path.expanduser("~/.libero"))
+    if not os.path.exists(os.path.join(path, "config.yaml")):
+        answer = input("Do you want to specify a custom path for the dataset folder? (Y/N): ")
+    with open(os.path.join(path, "config.yaml")) as f:
+        CONFIG = f.read()
+''')
+
+
+def fake_libero(root, init_source: str):
+    package = root / "libero" / "libero"
+    package.mkdir(parents=True)
+    (root / "libero" / "__init__.py").write_text("")
+    (package / "__init__.py").write_text(init_source)
+    return package
+
+
+def import_with(root, home, extra_env=None):
+    """Import the fake ``libero.libero`` after ``ensure_config``, with no stdin."""
+    code = ("from reactvla_bench.envs.libero_wrappers.loader import ensure_config;"
+            "ensure_config(); import libero.libero as m; print(m.CONFIG)")
+    env = {k: v for k, v in os.environ.items() if k != "LIBERO_CONFIG_PATH"}
+    env.update(PYTHONPATH=str(root), HOME=str(home), **(extra_env or {}))
+    return subprocess.run([sys.executable, "-c", code], capture_output=True, text=True,
+                          stdin=subprocess.DEVNULL, env=env, timeout=60)
+
+
+def test_an_upstream_libero_never_prompts(tmp_path):
+    package = fake_libero(tmp_path / "site", UPSTREAM_INIT)
+    result = import_with(tmp_path / "site", tmp_path / "home")
+    assert result.returncode == 0, result.stderr
+    assert f"bddl_files: {package / 'bddl_files'}" in result.stdout  # the defaults, written
+    assert (tmp_path / "home" / ".cache" / "reactvla-bench" / "libero" / "config.yaml").is_file()
+
+
+def test_a_user_config_is_respected(tmp_path):
+    fake_libero(tmp_path / "site", UPSTREAM_INIT)
+    mine = tmp_path / "mine"
+    mine.mkdir()
+    (mine / "config.yaml").write_text("datasets: /data/libero\n")
+    result = import_with(tmp_path / "site", tmp_path / "home", {"LIBERO_CONFIG_PATH": str(mine)})
+    assert result.returncode == 0, result.stderr
+    assert result.stdout.strip() == "datasets: /data/libero"
+
+
+def test_a_distribution_that_never_asks_gets_no_config(tmp_path, monkeypatch):
+    fake_libero(tmp_path / "site", "CONFIG = 'own paths'\n")
+    monkeypatch.syspath_prepend(str(tmp_path / "site"))
+    monkeypatch.delenv("LIBERO_CONFIG_PATH", raising=False)
+    monkeypatch.setenv("HOME", str(tmp_path / "home"))
+    for name in [n for n in sys.modules if n == "libero" or n.startswith("libero.")]:
+        monkeypatch.delitem(sys.modules, name)
+    assert loader.ensure_config() is None
+    folder = tmp_path / "home" / ".cache" / "reactvla-bench" / "libero"
+    assert os.environ["LIBERO_CONFIG_PATH"] == str(folder)
+    assert not (folder / "config.yaml").exists()  # nothing overrides its own paths
+
+
+def test_a_missing_libero_names_the_extra(monkeypatch):
+    monkeypatch.setattr(loader.importlib.util, "find_spec", lambda name: None)
+    with pytest.raises(ImportError, match=r"reactvla-bench\[libero\]"):
+        loader.ensure_config()
+
+
+def test_a_result_file_of_the_previous_version_is_upgraded(tmp_path):
+    old_columns = [c for c in COLUMNS if c not in ("task_id", "init_state_id", "protocol")]
+    path = tmp_path / "old.csv"
+    values = {c: "" for c in old_columns}
+    values.update(env_id="RoboIMI-Transfer-v0", policy="hold", episode="0", seed="3",
+                  cumulative_reward="1.5", success="0")
+    path.write_text(",".join(old_columns) + "\n" + ",".join(values[c] for c in old_columns)
+                    + "\n")
+    results = ResultsFile(path)
+    results.append({**values, "episode": "1", "seed": "4", "task_id": None})
+    rows = read_rows(path)
+    assert list(rows[0]) == COLUMNS
+    assert [(r["seed"], r["cumulative_reward"], r["task_id"]) for r in rows] == [
+        ("3", "1.5", ""), ("4", "1.5", "")]
+
+
+def test_a_foreign_csv_is_refused(tmp_path):
+    path = tmp_path / "other.csv"
+    path.write_text("name,score\na,1\n")
+    with pytest.raises(ValueError, match="not a reactvla-bench result file"):
+        ResultsFile(path)
