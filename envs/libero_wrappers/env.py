@@ -149,14 +149,17 @@ class LiberoEnv(gym.Env, EzPickle):
         self._steps = 0
         self._last_frame: np.ndarray | None = None
         self.action_space = spaces.Box(-1.0, 1.0, shape=(7,), dtype=np.float32)
-        fields: dict[str, spaces.Space] = {
-            "state": spaces.Box(-np.inf, np.inf, shape=(8,), dtype=np.float32)}
+        # Bounds: the workspace lies within 10 m of the origin, an axis-angle without the
+        # antipodal flip has a norm up to 2 pi, and the Panda's fingers move within 5 cm.
+        high = np.array([10.0] * 3 + [2 * np.pi] * 3 + [0.1] * 2, np.float32)
+        fields: dict[str, spaces.Space] = {"state": spaces.Box(-high, high, dtype=np.float32)}
         if obs_mode in ("pixels", "all"):
             image = spaces.Box(0, 255, shape=(image_size, image_size, 3), dtype=np.uint8)
             fields["images"] = spaces.Dict({camera: image for camera in CAMERAS})
         if obs_mode in ("state", "all"):
             size = self._simulator().env._get_observations()["object-state"].shape[0]
-            fields["env_state"] = spaces.Box(-np.inf, np.inf, shape=(size,), dtype=np.float32)
+            # object-state: positions and relative positions (m), unit quaternions
+            fields["env_state"] = spaces.Box(-10.0, 10.0, shape=(size,), dtype=np.float32)
         self.observation_space = spaces.Dict(fields)
 
     # ------------------------------------------------------------------------ simulator
@@ -200,7 +203,10 @@ class LiberoEnv(gym.Env, EzPickle):
             raise ValueError(f"init_state_id must be an int in 0..{self.num_init_states - 1}, "
                              f"got {init_state_id!r}")
         env = self._simulator()
-        env.seed(seed)  # LIBERO seeds numpy's global generator (BDDLBaseDomain.seed)
+        # LIBERO seeds numpy's global generator (BDDLBaseDomain.seed), and the scene's
+        # appearance depends on it even with a fixed initial state. reset() without a seed
+        # continues from the last seed through our generator, as Gymnasium asks.
+        env.seed(seed if seed is not None else int(self.np_random.integers(2**31)))
         env.reset()
         raw = env.set_init_state(self.init_states[init_state_id])
         for _ in range(self.protocol.settle_steps):
@@ -218,8 +224,9 @@ class LiberoEnv(gym.Env, EzPickle):
             bad = np.flatnonzero(~np.isfinite(action)).tolist()
             raise ValueError(f"action has non-finite values at indices {bad}")
         env = self._simulator()
-        raw, reward, _, _ = env.step(np.clip(action, -1.0, 1.0))
-        success = bool(env.check_success())
+        # LIBERO's step returns done = the goal predicates (BDDLBaseDomain.step)
+        raw, reward, done, _ = env.step(np.clip(action, -1.0, 1.0))
+        success = bool(done)
         self._steps += 1
         truncated = self._steps >= self.max_steps and not success
         info = {"is_success": success}

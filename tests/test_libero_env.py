@@ -1,0 +1,154 @@
+"""The LIBERO wrappers against LIBERO itself (``pip install 'reactvla-bench[libero]'``).
+
+Frames are rendered at 64x64 here: parity does not depend on the size, and LIBERO's scenes
+cost far more to rasterise on a CPU than RoboIMI's.
+"""
+
+from __future__ import annotations
+
+import os
+import subprocess
+import sys
+
+import gymnasium as gym
+import numpy as np
+import pytest
+
+from reactvla_bench.envs.libero_wrappers import loader
+from reactvla_bench.envs.libero_wrappers.env import (
+    CAMERAS,
+    libero_image,
+    libero_state,
+    quat2axisangle,
+)
+from reactvla_bench.envs.libero_wrappers.protocols import SETTLE_ACTION
+from reactvla_bench.results import read_rows
+
+SIZE = 64
+
+
+@pytest.fixture(scope="module")
+def libero():
+    try:
+        return loader.libero()
+    except ImportError as error:
+        pytest.skip(str(error))
+
+
+def test_quat2axisangle_is_robosuites(libero):
+    from robosuite.utils.transform_utils import quat2axisangle as reference
+
+    rng = np.random.default_rng(0)
+    quats = rng.normal(size=(200, 4))
+    quats /= np.linalg.norm(quats, axis=1, keepdims=True)
+    quats[:3] = [[0, 0, 0, 1], [0, 0, 0, -1], [1, 0, 0, 0]]  # identity both ways, 180 deg
+    for quat in quats:
+        np.testing.assert_allclose(quat2axisangle(quat), reference(quat.copy()), atol=1e-12)
+    flipped = quat2axisangle(np.array([0.0, 0.0, 0.5, -np.sqrt(0.75)]))
+    assert np.linalg.norm(flipped) > np.pi  # no antipodal flip, as the VLA pipelines
+
+
+@pytest.mark.parametrize("env_id, task_id", [("LIBERO-Spatial-v0", 0), ("LIBERO-Goal-v0", 4)])
+def test_parity_with_the_raw_offscreen_env(libero, env_id, task_id):
+    """Same seed, initial state and actions: the same images, state, reward and success."""
+    ours = gym.make(env_id, task_id=task_id, obs_mode="all", image_size=SIZE)
+    inner = ours.unwrapped
+    raw = libero.OffScreenRenderEnv(bddl_file_name=inner.bddl_file, camera_heights=SIZE,
+                                    camera_widths=SIZE)
+    try:
+        obs, info = ours.reset(seed=1000, options={"init_state_id": 3})
+        raw.seed(1000)
+        raw.reset()
+        raw_obs = raw.set_init_state(inner.init_states[3])
+        for _ in range(10):  # both protocols settle for 10 no-op steps
+            raw_obs, _, _, _ = raw.step(np.asarray(SETTLE_ACTION))
+        actions = np.random.default_rng(1).uniform(-1, 1, size=(12, 7)).astype(np.float32)
+        for t in range(len(actions) + 1):
+            for camera, key in CAMERAS.items():
+                np.testing.assert_array_equal(obs["images"][camera], raw_obs[key][::-1, ::-1])
+            np.testing.assert_array_equal(obs["state"], libero_state(raw_obs))
+            np.testing.assert_array_equal(obs["env_state"],
+                                          raw_obs["object-state"].astype(np.float32))
+            if t == len(actions):
+                break
+            obs, reward, terminated, truncated, info = ours.step(actions[t])
+            raw_obs, raw_reward, raw_done, _ = raw.step(actions[t].astype(np.float64))
+            assert reward == raw_reward
+            assert terminated == raw_done == info["is_success"] == bool(raw.check_success())
+            assert not truncated
+        assert info["is_success"] is False  # random actions do not solve the task
+    finally:
+        ours.close()
+        raw.close()
+
+
+@pytest.mark.parametrize("env_id", ["LIBERO-Spatial-v0", "LIBERO-Object-v0", "LIBERO-Goal-v0",
+                                    "LIBERO-Long-v0"])
+def test_check_env(libero, env_id):
+    from gymnasium.utils.env_checker import check_env
+
+    env = gym.make(env_id, task_id=1, image_size=SIZE)
+    try:
+        check_env(env.unwrapped, skip_render_check=True)
+        obs, info = env.reset(seed=0)
+        assert set(obs["images"]) == {"agentview", "wrist"} and obs["state"].shape == (8,)
+        assert info["instruction"] and env.unwrapped.instruction == info["instruction"]
+    finally:
+        env.close()
+
+
+def test_images_are_rotated_and_the_limit_truncates(libero):
+    env = gym.make("LIBERO-Object-v0", task_id=2, image_size=SIZE, max_steps=3,
+                   protocol="openvla")
+    try:
+        obs, _ = env.reset(seed=7, options={"init_state_id": 49})
+        frame = np.arange(12, dtype=np.uint8).reshape(2, 2, 3)
+        np.testing.assert_array_equal(libero_image(frame), frame[::-1, ::-1])
+        flags = [env.step(np.zeros(7))[3] for _ in range(3)]
+        assert flags == [False, False, True]
+        with pytest.raises(ValueError, match="init_state_id must be an int in 0..49"):
+            env.reset(options={"init_state_id": 50})
+        with pytest.raises(ValueError, match=r"shape \(7,\)"):
+            env.step(np.zeros(6))
+        with pytest.raises(ValueError, match="non-finite"):
+            env.step(np.array([0, 0, np.nan, 0, 0, 0, 0]))
+    finally:
+        env.close()
+
+
+def test_bad_arguments_are_clear(libero):
+    with pytest.raises(ValueError, match=r"task_id must be an int in 0..9"):
+        gym.make("LIBERO-Spatial-v0", task_id=10)
+    with pytest.raises(ValueError, match="unknown LIBERO protocol"):
+        gym.make("LIBERO-Spatial-v0", protocol="other")
+
+
+def test_an_unclosed_env_exits_without_egl_tracebacks(libero):
+    code = ("import gymnasium as gym, numpy as np, reactvla_bench;"
+            f"env = gym.make('LIBERO-Spatial-v0', image_size={SIZE});"
+            "env.reset(seed=0); env.step(np.zeros(7)); print('done')")
+    result = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True,
+                            timeout=600, env={**os.environ, "MUJOCO_GL": "egl"})
+    assert result.returncode == 0, result.stderr
+    assert "done" in result.stdout
+    assert "EGLError" not in result.stderr and "Traceback" not in result.stderr
+
+
+def test_a_suite_runs_through_the_harness_and_the_leaderboard(libero, tmp_path):
+    out = tmp_path / "libero.csv"
+    base = [sys.executable, "-m", "reactvla_bench.cli"]
+    run = subprocess.run(
+        [*base, "run", "--policy", "random", "--env", "LIBERO-Spatial-v0", "--task-ids", "0,3",
+         "--episodes", "2", "--max-steps", "4", "--workers", "2", "--out", str(out)],
+        capture_output=True, text=True, timeout=900)
+    assert run.returncode == 0, run.stderr
+    assert "LIBERO-Spatial-v0: 2 tasks, 4 episodes" in run.stdout
+    rows = read_rows(out)
+    assert sorted((r["task_id"], r["init_state_id"], r["seed"]) for r in rows) == [
+        ("0", "0", "1000"), ("0", "1", "1001"), ("3", "0", "1000"), ("3", "1", "1001")]
+    assert {r["protocol"] for r in rows} == {"lerobot"} and all(r["steps"] == "4" for r in rows)
+    assert all(r["error"] == "" for r in rows)
+    board = subprocess.run([*base, "leaderboard", str(out), "--table", "libero"],
+                           capture_output=True, text=True, timeout=120)
+    assert board.returncode == 0, board.stderr
+    assert "| Spatial |" in board.stdout and "random [lerobot protocol]" in board.stdout
