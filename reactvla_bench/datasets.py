@@ -1,4 +1,5 @@
-"""Training samples from demonstration HDF5 files (the robomimic layout of ``demos.py``).
+"""Training samples from demonstration HDF5 files (the robomimic layout of ``demos.py``,
+or LIBERO's own released files, whose observations are mapped to our schema).
 
 A sample is the observation at step t (or the ``n_obs`` observations t - n_obs + 1 .. t, as
 Diffusion Policy takes) and the action chunk that starts with the oldest of them and runs for
@@ -10,6 +11,7 @@ memory once: 50 RoboIMI demos of 400 steps with three 96x96 cameras take about 1
 
 from __future__ import annotations
 
+import json
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -17,6 +19,40 @@ import h5py
 import numpy as np
 import torch
 import torch.nn.functional as F
+
+# LIBERO's HDF5 files (libero/scripts/create_dataset.py) name the cameras after robosuite's
+# and store frames as rendered, bottom-up; ours are rotated 180 degrees like every VLA
+# pipeline's (envs/libero_wrappers/env.py). Their state is ee_states (position and
+# axis-angle) and gripper_states: the 8-D state of our LIBERO envs.
+LIBERO_CAMERAS = {"agentview": "agentview_rgb", "wrist": "eye_in_hand_rgb"}
+
+
+def demo_state(obs: h5py.Group, where: str) -> np.ndarray:
+    if "state" in obs:
+        return obs["state"][()]
+    if "ee_states" in obs and "gripper_states" in obs:
+        return np.concatenate([obs["ee_states"][()], obs["gripper_states"][()]], axis=1)
+    if {"ee_pos", "ee_ori", "gripper_states"} <= set(obs):
+        return np.concatenate([obs["ee_pos"][()], obs["ee_ori"][()],
+                               obs["gripper_states"][()]], axis=1)
+    raise ValueError(f"{where} has no obs/state (nor LIBERO's ee_states and gripper_states)")
+
+
+def demo_frames(obs: h5py.Group, camera: str, where: str) -> np.ndarray:
+    if camera in obs:
+        return obs[camera][()]
+    libero_key = LIBERO_CAMERAS.get(camera)
+    if libero_key is not None and libero_key in obs:
+        return np.ascontiguousarray(obs[libero_key][()][:, ::-1, ::-1])
+    raise ValueError(f"{where} has no camera {camera!r} (it has {sorted(obs)})")
+
+
+def file_instruction(data: h5py.Group) -> str:
+    if "instruction" in data.attrs:
+        return str(data.attrs["instruction"])
+    if "problem_info" in data.attrs:  # LIBERO: JSON with the task's language
+        return str(json.loads(data.attrs["problem_info"]).get("language_instruction", ""))
+    return ""
 
 
 @dataclass
@@ -83,7 +119,7 @@ def load_demos(paths: list[str | Path], horizon: int, cameras: tuple[str, ...] =
         with h5py.File(path, "r") as file:
             data = file["data"]
             env_id = env_id or str(data.attrs.get("env_id", ""))
-            instruction = str(data.attrs.get("instruction", ""))
+            instruction = file_instruction(data)
             names = sorted((n for n in data if n.startswith("demo_")),
                            key=lambda n: int(n.split("_")[1]))
             if not names:
@@ -91,7 +127,9 @@ def load_demos(paths: list[str | Path], horizon: int, cameras: tuple[str, ...] =
             for name in names:
                 group = data[name]
                 length = int(group["actions"].shape[0])
-                states.append(torch.from_numpy(group["obs/state"][()].astype(np.float32)))
+                where = f"{path}:{name}"
+                states.append(torch.from_numpy(
+                    demo_state(group["obs"], where).astype(np.float32)))
                 actions.append(torch.from_numpy(group["actions"][()].astype(np.float32)))
                 if use_env_state:
                     if "env_state" not in group["obs"]:
@@ -99,9 +137,8 @@ def load_demos(paths: list[str | Path], horizon: int, cameras: tuple[str, ...] =
                     env_states.append(torch.from_numpy(
                         group["obs/env_state"][()].astype(np.float32)))
                 for camera in cameras:
-                    if camera not in group["obs"]:
-                        raise ValueError(f"{path}:{name} has no camera {camera!r}")
-                    images[camera].append(resize_frames(group["obs"][camera][()], image_size))
+                    images[camera].append(resize_frames(
+                        demo_frames(group["obs"], camera, where), image_size))
                 first = torch.arange(length)[:, None] - (n_obs - 1)  # oldest observed step
                 steps = first + torch.arange(horizon)[None]
                 chunk_rows.append(offset + steps.clamp(0, length - 1))

@@ -152,3 +152,26 @@ def test_a_suite_runs_through_the_harness_and_the_leaderboard(libero, tmp_path):
                            capture_output=True, text=True, timeout=120)
     assert board.returncode == 0, board.stderr
     assert "| Spatial |" in board.stdout and "random [lerobot protocol]" in board.stdout
+
+
+def test_reactvla_trains_on_libero_data_and_runs_on_the_suite(libero, tmp_path):
+    """Training on a LIBERO-layout HDF5 file and evaluating the checkpoint on LIBERO."""
+    from libero_data import write_libero_hdf5
+
+    data, checkpoint, out = tmp_path / "libero.hdf5", tmp_path / "ck", tmp_path / "r.csv"
+    write_libero_hdf5(data, demos=2, steps=24, size=32)
+    base = [sys.executable, "-m", "reactvla_bench.cli"]
+    train = subprocess.run(
+        [*base, "train", "--policy", "reactvla", "--data", str(data), "--out", str(checkpoint),
+         "--config", "tiny", "--steps", "2", "--config-kwargs",
+         "cameras=['agentview','wrist']", "image_size=32"],
+        capture_output=True, text=True, timeout=600)
+    assert train.returncode == 0, train.stderr
+    run = subprocess.run(
+        [*base, "run", "--policy", "reactvla", "--checkpoint", str(checkpoint), "--env",
+         "LIBERO-Spatial-v0", "--task-ids", "1", "--episodes", "1", "--max-steps", "6",
+         "--out", str(out)], capture_output=True, text=True, timeout=900)
+    assert run.returncode == 0, run.stderr
+    (row,) = read_rows(out)
+    assert row["error"] == "" and row["steps"] == "6" and int(row["inference_calls"]) >= 1
+    assert row["task_id"] == "1" and row["protocol"] == "lerobot"

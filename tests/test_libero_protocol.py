@@ -8,6 +8,7 @@ import subprocess
 import sys
 import textwrap
 
+import numpy as np
 import pytest
 
 from reactvla_bench.envs.libero_wrappers import loader
@@ -138,3 +139,25 @@ def test_a_foreign_csv_is_refused(tmp_path):
     path.write_text("name,score\na,1\n")
     with pytest.raises(ValueError, match="not a reactvla-bench result file"):
         ResultsFile(path)
+
+
+def test_libero_demonstrations_load_in_our_schema(tmp_path):
+    from libero_data import INSTRUCTION, write_libero_hdf5
+
+    from reactvla_bench.datasets import load_demos
+
+    path = tmp_path / "libero.hdf5"
+    write_libero_hdf5(path, demos=2, steps=10, size=16)
+    data = load_demos([path], horizon=4, cameras=("agentview", "wrist"), image_size=16)
+    assert data.states.shape == (20, 8) and data.actions.shape == (20, 7)
+    assert data.instructions[0] == INSTRUCTION
+    frame = data.images["agentview"][0, 0]  # (H, W) of the first channel
+    assert frame[0, 0] == 15 and frame[-1, 0] == 0  # rotated 180 degrees: bottom-up rows
+    import h5py
+
+    with h5py.File(path) as file:
+        raw = file["data/demo_0/obs"]
+        expected = np.concatenate([raw["ee_states"][()], raw["gripper_states"][()]], axis=1)
+    np.testing.assert_allclose(data.states[:10].numpy(), expected, rtol=1e-6)
+    with pytest.raises(ValueError, match="has no camera 'top'"):
+        load_demos([path], horizon=4, cameras=("top",))
