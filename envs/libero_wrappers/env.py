@@ -3,6 +3,8 @@
 from __future__ import annotations
 
 import atexit
+import contextlib
+import io
 import math
 import os
 import weakref
@@ -128,7 +130,8 @@ class LiberoEnv(gym.Env, EzPickle):
         if self.max_steps < 1:
             raise ValueError(f"max_steps must be at least 1, got {max_steps}")
         modules = libero()
-        benchmark = modules.benchmark.get_benchmark_dict()[suite]()
+        with contextlib.redirect_stdout(io.StringIO()):  # its "[info] Applying task order"
+            benchmark = modules.benchmark.get_benchmark_dict()[suite]()
         self.num_tasks = benchmark.n_tasks
         if not isinstance(task_id, int) or not 0 <= task_id < self.num_tasks:
             raise ValueError(f"task_id must be an int in 0..{self.num_tasks - 1} for {suite}, "
