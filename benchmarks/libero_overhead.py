@@ -3,7 +3,8 @@
     python benchmarks/libero_overhead.py --steps 200 [--env LIBERO-Spatial-v0 --task-id 0]
 
 Both envs are driven by the same random actions from the same initial state, stepping in
-alternation (one raw step, one wrapped step) so the machine's drift reaches both alike.
+alternation (one raw step, one wrapped step, the first of the pair alternating too), so the
+machine's drift reaches both alike.
 Timed: ``raw.step`` alone for the raw env; ``env.step`` for ours, which adds the action
 check, the 180-degree rotation of both frames and the 8-D state. Rows with cameras
 (256x256, both views) and without (``obs_mode="state"``, where our share is largest).
@@ -42,13 +43,20 @@ def measure(env_id: str, task_id: int, steps: int, obs_mode: str, size: int) -> 
             raw.step(np.asarray(SETTLE_ACTION))
         actions = np.random.default_rng(0).uniform(-0.3, 0.3, (steps, 7)).astype(np.float32)
         raw_times, our_times = [], []
-        for action in actions:
+        def raw_step(action: np.ndarray) -> None:
             began = time.perf_counter()
             raw.step(action.astype(np.float64))
             raw_times.append(time.perf_counter() - began)
+
+        def our_step(action: np.ndarray) -> None:
             began = time.perf_counter()
             ours.step(action)
             our_times.append(time.perf_counter() - began)
+
+        for index, action in enumerate(actions):  # who goes first alternates
+            first, second = (raw_step, our_step) if index % 2 == 0 else (our_step, raw_step)
+            first(action)
+            second(action)
         return raw_times, our_times
     finally:
         ours.close()
