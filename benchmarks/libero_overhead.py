@@ -8,7 +8,9 @@ machine's drift reaches both alike.
 Timed: ``raw.step`` alone for the raw env; ``env.step`` for ours, which adds the action
 check, the 180-degree rotation of both frames and the 8-D state. Rows with cameras
 (256x256, both views) and without (``obs_mode="state"``, where our share is largest).
-Goal (the LIBERO issue): under 2% overhead.
+The last column times the simulator call inside our step as well, so the wrapper's own
+work (total minus that call) is measured within one call, free of the noise between two
+envs on a busy machine. Goal (the LIBERO issue): under 2% overhead.
 """
 
 from __future__ import annotations
@@ -36,6 +38,18 @@ def measure(env_id: str, task_id: int, steps: int, obs_mode: str, size: int) -> 
     raw = libero().OffScreenRenderEnv(**kwargs)
     try:
         ours.reset(seed=0, options={"init_state_id": 0})
+        # Also time the simulator call inside our step: total minus that is the wrapper's
+        # own work, measured within one call and so free of the noise between two envs.
+        simulator, inside = inner._env, []
+        simulator_step = simulator.step
+
+        def timed_step(action):
+            began = time.perf_counter()
+            result = simulator_step(action)
+            inside.append(time.perf_counter() - began)
+            return result
+
+        simulator.step = timed_step
         raw.seed(0)
         raw.reset()
         raw.set_init_state(inner.init_states[0])
@@ -57,7 +71,8 @@ def measure(env_id: str, task_id: int, steps: int, obs_mode: str, size: int) -> 
             first, second = (raw_step, our_step) if index % 2 == 0 else (our_step, raw_step)
             first(action)
             second(action)
-        return raw_times, our_times
+        own = [total - sim for total, sim in zip(our_times, inside, strict=True)]
+        return raw_times, our_times, own
     finally:
         ours.close()
         raw.close()
@@ -74,15 +89,17 @@ def main() -> None:
           f"{platform.node()}, reactvla-bench {reactvla_bench.__version__}, {args.env} task "
           f"{args.task_id}, {args.steps} steps each, interleaved")
     print("| observation | raw step ms (median) | ours ms (median) | overhead (medians) | "
-          "overhead (totals) |")
-    print("|---|---:|---:|---:|---:|")
+          "overhead (totals) | wrapper's own work per step (median) |")
+    print("|---|---:|---:|---:|---:|---:|")
     for obs_mode, label in (("pixels", f"both cameras {args.image_size}px"),
                             ("state", "state only, no cameras")):
-        raw, ours = measure(args.env, args.task_id, args.steps, obs_mode, args.image_size)
+        raw, ours, own = measure(args.env, args.task_id, args.steps, obs_mode, args.image_size)
         median_raw, median_ours = statistics.median(raw), statistics.median(ours)
+        median_own = statistics.median(own)
         print(f"| {label} | {1000 * median_raw:.2f} | {1000 * median_ours:.2f} | "
               f"{100 * (median_ours / median_raw - 1):+.2f}% | "
-              f"{100 * (sum(ours) / sum(raw) - 1):+.2f}% |", flush=True)
+              f"{100 * (sum(ours) / sum(raw) - 1):+.2f}% | "
+              f"{1e6 * median_own:.0f} us = {100 * median_own / median_raw:.2f}% |", flush=True)
 
 
 if __name__ == "__main__":
