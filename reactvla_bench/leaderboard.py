@@ -254,16 +254,21 @@ def plot(aggs: Sequence[Aggregate], path: str | Path) -> None:
                 (agg.method, agg.latency_ms_mean, agg.reward_mean))
     if not panels:
         raise ValueError("no rows with latency to plot")
+    methods = list(dict.fromkeys(method for points in panels.values() for method, *_ in points))
+    colours = {method: f"C{i % 10}" for i, method in enumerate(methods)}
     figure, axes = plt.subplots(1, len(panels), figsize=(5 * len(panels), 4), squeeze=False)
     for axis, (title, points) in zip(axes[0], sorted(panels.items()), strict=True):
         for method, latency, value in points:
-            axis.scatter(latency, value, s=60)
-            axis.annotate(method, (latency, value), textcoords="offset points", xytext=(6, 4),
-                          fontsize=8)
+            axis.scatter(latency, value, s=60, color=colours[method], label=method)
         axis.set_xscale("log")
         axis.set_xlabel("inference latency (ms, log scale)")
         axis.set_ylabel(title)
         axis.grid(True, alpha=0.3)
-    figure.tight_layout()
+    # one legend for all panels, below them: long method names never squeeze the axes
+    handles = {label: handle for axis in axes[0]
+               for handle, label in zip(*axis.get_legend_handles_labels(), strict=True)}
+    figure.legend(handles.values(), handles.keys(), loc="lower center", fontsize=8,
+                  ncol=min(2, len(handles)), frameon=False)
+    figure.tight_layout(rect=(0, 0.06 * math.ceil(len(handles) / 2), 1, 1))
     figure.savefig(path, dpi=120)
     plt.close(figure)
