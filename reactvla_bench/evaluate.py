@@ -297,6 +297,10 @@ def _play_in_workers(config: RunConfig, episodes: list[int],
             if process.is_alive():
                 process.terminate()
             process.join(timeout=10)
+        # Episodes never taken stay buffered in the task queue; without this the parent
+        # would wait at exit for a pipe no worker reads any more (a long run interrupted).
+        tasks.cancel_join_thread()
+        results.cancel_join_thread()
 
 
 def crash_row(config: RunConfig, episode: int, error: str) -> dict[str, Any]:

@@ -79,8 +79,10 @@ def test_sigkill_then_resume_gives_the_uninterrupted_rows(tmp_path):
 
 
 def test_ctrl_c_saves_every_finished_episode(tmp_path):
+    # Far more episodes than can finish before the interrupt (an episode takes ~50 ms), so
+    # a busy machine cannot let the run end on its own first.
     out = tmp_path / "r.csv"
-    process = subprocess.Popen(command(*BASE, "--episodes", "50", "--max-steps", "200",
+    process = subprocess.Popen(command(*BASE, "--episodes", "5000", "--max-steps", "200",
                                        "--out", str(out)),
                                env=cli_env(), stdout=subprocess.PIPE, stderr=subprocess.PIPE,
                                text=True)
@@ -97,7 +99,7 @@ def test_ctrl_c_saves_every_finished_episode(tmp_path):
 
 def test_ctrl_c_with_workers(tmp_path):
     out = tmp_path / "r.csv"
-    process = subprocess.Popen(command(*BASE, "--episodes", "50", "--max-steps", "200",
+    process = subprocess.Popen(command(*BASE, "--episodes", "5000", "--max-steps", "200",
                                        "--workers", "2", "--out", str(out)),
                                env=cli_env(), stdout=subprocess.PIPE, stderr=subprocess.PIPE,
                                text=True)
