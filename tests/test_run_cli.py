@@ -30,6 +30,12 @@ def cli(*args: str, timeout: float = 300, extra_path: str | None = None):
                           env=cli_env(extra_path))
 
 
+def default_sigint() -> None:
+    """In the child: Ctrl-C's default action, even where the tests run in a background job
+    of a shell without job control, whose children start with SIGINT ignored."""
+    signal.signal(signal.SIGINT, signal.SIG_DFL)
+
+
 def wait_for_rows(path: Path, count: int, process: subprocess.Popen, timeout: float = 120):
     deadline = time.monotonic() + timeout
     while time.monotonic() < deadline:
@@ -85,7 +91,7 @@ def test_ctrl_c_saves_every_finished_episode(tmp_path):
     process = subprocess.Popen(command(*BASE, "--episodes", "5000", "--max-steps", "200",
                                        "--out", str(out)),
                                env=cli_env(), stdout=subprocess.PIPE, stderr=subprocess.PIPE,
-                               text=True)
+                               text=True, preexec_fn=default_sigint)
     wait_for_rows(out, 2, process)
     process.send_signal(signal.SIGINT)
     stdout, stderr = process.communicate(timeout=60)
@@ -102,7 +108,7 @@ def test_ctrl_c_with_workers(tmp_path):
     process = subprocess.Popen(command(*BASE, "--episodes", "5000", "--max-steps", "200",
                                        "--workers", "2", "--out", str(out)),
                                env=cli_env(), stdout=subprocess.PIPE, stderr=subprocess.PIPE,
-                               text=True)
+                               text=True, preexec_fn=default_sigint)
     wait_for_rows(out, 2, process)
     process.send_signal(signal.SIGINT)
     _, stderr = process.communicate(timeout=60)
