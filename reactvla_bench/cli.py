@@ -8,7 +8,6 @@ from __future__ import annotations
 
 import argparse
 import ast
-import dataclasses
 import difflib
 import sys
 from collections.abc import Sequence
@@ -17,10 +16,11 @@ from pathlib import Path
 import gymnasium as gym
 
 from . import __version__
+from .errors import SettingError
 from .registry import env_ids
+from .suites import DEFAULT_EPISODES
 
 EXIT_USAGE = 2
-DEFAULT_EPISODES = 100  # per run on RoboIMI
 
 
 class UsageError(Exception):
@@ -69,19 +69,12 @@ def require(module: str, option: str, extra: str) -> None:
 
 
 def cmd_list(args: argparse.Namespace) -> int:
-    from .registry import policy_names
+    from .registry import policy_names, suites
 
     print("environments:")
-    for env_id in env_ids():
-        spec = gym.spec(env_id)
-        if spec.max_episode_steps is not None:
-            horizon = f"horizon {spec.max_episode_steps} steps"
-        else:  # LIBERO: the limit depends on the protocol
-            from .envs.libero_wrappers.protocols import PROTOCOLS
-
-            horizon = "horizon " + ", ".join(
-                f"{p.max_steps[spec.kwargs['suite']]} ({name})" for name, p in PROTOCOLS.items())
-        print(f"  {env_id:28s} {horizon}, {spec.kwargs}")
+    for suite in suites():
+        for env_id in suite.env_ids():
+            print(f"  {env_id:28s} [{suite.name}] {suite.describe(env_id)}")
     print("policies:")
     for name in policy_names():
         print(f"  {name}")
@@ -109,28 +102,27 @@ def cmd_collect(args: argparse.Namespace) -> int:
     return 0 if result.kept == args.episodes else 1
 
 
-def task_ids_for(env_id: str, text: str | None) -> list[int | None]:
-    """The tasks a run covers: every task of a LIBERO suite unless ``--task-ids`` names
-    some; one (None) for any other env."""
-    from .registry import is_libero, libero_suites
-
-    if not is_libero(env_id):
-        if text is not None:
-            raise UsageError(f"--task-ids applies to LIBERO suites only, not {env_id}")
-        return [None]
-    from .envs.libero_wrappers.protocols import SUITE_TASKS
-
-    count = SUITE_TASKS[libero_suites()[env_id]]
+def parse_task_ids(text: str | None) -> tuple[int, ...] | None:
+    """``"0,3"`` -> ``(0, 3)``; the suite checks them against the env's tasks."""
     if text is None:
-        return list(range(count))
+        return None
     try:
-        ids = [int(item) for item in text.split(",") if item.strip()]
+        return tuple(int(item) for item in text.split(",") if item.strip())
     except ValueError:
         raise UsageError(f"--task-ids expects comma-separated integers, got {text!r}") from None
-    bad = [i for i in ids if not 0 <= i < count]
-    if bad or not ids:
-        raise UsageError(f"--task-ids must be in 0..{count - 1} for {env_id}, got {text!r}")
-    return ids
+
+
+# The library's settings (errors.SettingError) and the flags that set them.
+FLAGS = {"episodes": "--episodes", "workers": "--workers", "max_steps": "--max-steps",
+         "seed": "--seed", "task_ids": "--task-ids", "timing": "--timing",
+         "latency_ms": "--latency-ms", "continue_chunk": "--continue-chunk",
+         "warmup_calls": "--warmup-calls", "record_episodes": "--record-episodes",
+         "env_kwargs": "--env-kwargs", "policy_kwargs": "--policy-kwargs"}
+
+
+def setting_error(error: SettingError) -> UsageError:
+    """The library's error, with the setting named by the flag that sets it."""
+    return UsageError(f"{FLAGS.get(error.setting, error.setting)} {error.problem}")
 
 
 def cmd_run(args: argparse.Namespace) -> int:
@@ -138,7 +130,7 @@ def cmd_run(args: argparse.Namespace) -> int:
 
     from tqdm import tqdm
 
-    from .evaluate import RunConfig, SetupError, evaluate, libero_protocol
+    from .evaluate import RunConfig, SetupError, evaluate
     from .harness import Timing
     from .registry import UnknownPolicyError, policy_factory
     from .summary import aggregate, summary_table
@@ -150,87 +142,63 @@ def cmd_run(args: argparse.Namespace) -> int:
         raise UsageError(str(error)) from None
     if args.checkpoint is not None and not Path(args.checkpoint).exists():
         raise UsageError(f"checkpoint {args.checkpoint!r} does not exist")
-    env_kwargs = parse_key_values(args.env_kwargs, "--env-kwargs")
-    if "task_id" in env_kwargs:
-        raise UsageError("give LIBERO tasks with --task-ids, not --env-kwargs task_id=...")
-    tasks = task_ids_for(env_id, args.task_ids)
-    configs = []
-    try:
-        for task_id in tasks:
-            kwargs = env_kwargs if task_id is None else {**env_kwargs, "task_id": task_id}
-            config = RunConfig(
-                policy=args.policy, env_id=env_id, out=args.out, checkpoint=args.checkpoint,
-                episodes=DEFAULT_EPISODES if args.episodes is None else args.episodes,
-                seed=args.seed, workers=args.workers, device=args.device,
-                max_steps=args.max_steps,
-                timing=Timing(mode=args.timing, latency_ms=args.latency_ms,
-                              continue_chunk=args.continue_chunk,
-                              warmup_calls=args.warmup_calls),
-                env_kwargs=kwargs,
-                policy_kwargs=parse_key_values(args.policy_kwargs, "--policy-kwargs"),
-                video_dir=args.video, rerun_dir=args.record_rerun,
-                record_episodes=args.record_episodes,
-            )
-            if args.episodes is None:  # LIBERO: the protocol's episodes per task
-                protocol = libero_protocol(config)
-                if protocol is not None:
-                    config = dataclasses.replace(config, episodes=protocol.episodes_per_task)
-            configs.append(config)
-    except ValueError as error:
-        raise UsageError(str(error)) from None
     if args.video:
         require("imageio_ffmpeg", "--video", "video")
     if args.record_rerun:
         require("rerun", "--record-rerun", "rerun")
-    if args.latency_ms is not None and args.timing != "simulated":
-        raise UsageError("--latency-ms applies to --timing simulated only")
+    try:
+        config = RunConfig(
+            policy=args.policy, env_id=env_id, out=args.out, checkpoint=args.checkpoint,
+            episodes=args.episodes, seed=args.seed, task_ids=parse_task_ids(args.task_ids),
+            workers=args.workers, device=args.device, max_steps=args.max_steps,
+            timing=Timing(mode=args.timing, latency_ms=args.latency_ms,
+                          continue_chunk=args.continue_chunk, warmup_calls=args.warmup_calls),
+            env_kwargs=parse_key_values(args.env_kwargs, "--env-kwargs"),
+            policy_kwargs=parse_key_values(args.policy_kwargs, "--policy-kwargs"),
+            video_dir=args.video, rerun_dir=args.record_rerun,
+            record_episodes=args.record_episodes,
+        )
+    except SettingError as error:
+        raise setting_error(error) from None
 
     bars: list[tqdm] = []  # made once env and policy are built, so setup errors print alone
     rewards: list[float] = []
     successes: list[int] = []
-    all_rows: list[dict] = []
-    played, interrupted = 0, False
+
+    def on_plan(total: int, already_done: int) -> None:
+        bars.append(tqdm(total=total, initial=already_done, unit="ep",
+                         desc=f"{config.policy} on {env_id}"))
+
+    def on_row(row: dict) -> None:
+        bar = bars[-1]
+        rewards.append(float(row["cumulative_reward"]))
+        successes.append(int(row["success"]))
+        bar.update(1)
+        bar.set_postfix(reward=f"{sum(rewards) / len(rewards):.1f}",
+                        success=f"{sum(successes) / len(successes):.0%}")
+
     started = time.perf_counter()
-    for config in configs:
-        task = config.env_kwargs.get("task_id")
-        label = f"{config.policy} on {env_id}" + ("" if task is None else f" task {task}")
-
-        def on_plan(already_done: int, config=config, label=label) -> None:
-            bars.append(tqdm(total=config.episodes, initial=already_done, unit="ep",
-                             desc=label))
-
-        def on_row(row: dict) -> None:
-            bar = bars[-1]
-            rewards.append(float(row["cumulative_reward"]))
-            successes.append(int(row["success"]))
-            bar.update(1)
-            bar.set_postfix(reward=f"{sum(rewards) / len(rewards):.1f}",
-                            success=f"{sum(successes) / len(successes):.0%}")
-
-        try:
-            report = evaluate(config, on_row=on_row, on_plan=on_plan)
-        except (SetupError, ValueError) as error:  # ValueError: e.g. a foreign results file
-            raise UsageError(str(error)) from None
-        finally:
-            for bar in bars:
-                bar.close()
-            bars.clear()
-        all_rows += report.rows
-        played += report.played
-        if report.interrupted:
-            interrupted = True
-            break
+    try:
+        report = evaluate(config, on_row=on_row, on_plan=on_plan)
+    except SettingError as error:
+        raise setting_error(error) from None
+    except (SetupError, ValueError) as error:  # ValueError: e.g. a foreign results file
+        raise UsageError(str(error)) from None
+    finally:
+        for bar in bars:
+            bar.close()
     elapsed = time.perf_counter() - started
-    print(summary_table(aggregate(all_rows)))
-    if len(configs) > 1:
-        done = [int(row["success"]) for row in all_rows]
-        print(f"{env_id}: {len(configs)} tasks, {len(done)} episodes, success "
+    rows = report.rows
+    print(summary_table(aggregate(rows)))
+    if report.tasks > 1:
+        done = [int(row["success"]) for row in rows]
+        print(f"{env_id}: {report.tasks} tasks, {len(done)} episodes, success "
               f"{sum(done) / max(len(done), 1):.1%}")
-    already = len(all_rows) - played
-    print(f"{played} episodes played in {elapsed:.1f} s with {args.workers} "
+    already = len(rows) - report.played
+    print(f"{report.played} episodes played in {elapsed:.1f} s with {args.workers} "
           f"worker(s){f', {already} already in the file' if already else ''}; "
           f"results: {args.out}")
-    if interrupted:
+    if report.interrupted:
         print("interrupted: every finished episode is saved; run again to resume",
               file=sys.stderr)
         return 130
@@ -271,7 +239,8 @@ def cmd_serve(args: argparse.Namespace) -> int:
     import ipaddress
     import os
 
-    from .evaluate import SetupError, policy_from
+    from .build import policy_from
+    from .errors import SetupError
     from .registry import UnknownPolicyError, policy_factory
     from .serving.wire import DEFAULT_MAX_FRAME_BYTES
 
@@ -396,6 +365,8 @@ def cmd_train(args: argparse.Namespace) -> int:
 
 
 def build_parser() -> argparse.ArgumentParser:
+    from .leaderboard import table_names
+
     parser = Parser(
         prog="reactvla-bench",
         description="Benchmark and evaluation harness for reactive manipulation policies.",
@@ -425,13 +396,13 @@ def build_parser() -> argparse.ArgumentParser:
     run.add_argument("--env", required=True, help="environment id")
     run.add_argument("--checkpoint", default=None, help="path the policy loads from")
     run.add_argument("--episodes", type=int, default=None,
-                     help=f"episodes (per task on LIBERO; default {DEFAULT_EPISODES}, on LIBERO "
-                          "the protocol's: lerobot 10, openvla 50)")
+                     help="episodes per task (default: the suite's, e.g. RoboIMI "
+                          f"{DEFAULT_EPISODES}, or its protocol's)")
     run.add_argument("--seed", type=int, default=None,
-                     help="episode i uses seed SEED + i (default 0; LIBERO: the protocol's, "
-                          "lerobot 1000 + i, openvla 7 for all)")
+                     help="the first episode's seed (default: the suite's; episode i uses "
+                          "SEED + i unless the suite's protocol says otherwise)")
     run.add_argument("--task-ids", default=None, metavar="I,J",
-                     help="LIBERO: the suite's tasks to run (default: all)")
+                     help="envs of several tasks: the tasks to run (default: all)")
     run.add_argument("--workers", type=int, default=1, help="parallel processes")
     run.add_argument("--out", default="results.csv", help="result CSV (resumed if present)")
     run.add_argument("--device", default="cpu", help="device for the policy (cpu, cuda, ...)")
@@ -499,8 +470,9 @@ def build_parser() -> argparse.ArgumentParser:
     board = commands.add_parser("leaderboard", help="tables and plots from result CSVs")
     board.add_argument("results", nargs="+", help="result CSVs of reactvla-bench run")
     board.add_argument("--format", choices=["md", "latex", "html", "csv"], default="md")
-    board.add_argument("--table", choices=["auto", "roboimi", "libero", "runs"],
-                       default="auto", help="layout (auto: by the envs in the results)")
+    board.add_argument("--table", choices=table_names(), default="auto",
+                       help="layout: a suite's table, runs (every result), or auto (by the "
+                            "envs in the results)")
     board.add_argument("--out", default=None, help="output file (default: standard output)")
     board.add_argument("--plot", default=None, metavar="FILE.png",
                        help="also plot success or reward against latency")

@@ -1,30 +1,38 @@
-"""One evaluation episode: the harness loop of DESIGN.md, with its two timing modes.
+"""One evaluation episode: the episode loop (docs/architecture.md, "The episode loop"), with
+its two timing modes.
 
 ``sync``: the simulation waits for the policy, as every benchmark does. ``simulated``: the
 simulation keeps running while the policy thinks. Each ``infer`` call lets
 ``ceil(latency / control period)`` control steps pass before its chunk starts, with the
-latency either fixed (deterministic) or the one just measured; meanwhile the robot holds its
-last command, or, with ``continue_chunk``, keeps executing the previous chunk (inference is
-then started that many steps before the chunk runs out, as asynchronous-inference
-deployments do). A slow policy so loses control steps exactly as it would on a robot.
+latency either fixed (deterministic) or the one just measured. Meanwhile the robot is sent
+its suite's hold action (``Suite.hold_action``: position control keeps its targets,
+delta end-effector control a zero motion), or, with ``continue_chunk``, keeps executing the
+previous chunk (inference is then started that many steps before the chunk runs out, as
+asynchronous-inference deployments do). A slow policy so loses control steps exactly as it
+would on a robot.
 """
 
 from __future__ import annotations
 
 import math
 import time
+from collections.abc import Callable
 from dataclasses import dataclass, field
 from typing import Any, Protocol
 
 import numpy as np
 
-from .policies.base import TaskSpec
+from .errors import SettingError
+from .policies.base import PolicyTraits, TaskSpec, traits_of
 
 TIMING_MODES = ("sync", "simulated")
 
 
 @dataclass(frozen=True)
 class Timing:
+    """How the simulation and the policy share time. ``latency_ms`` and ``continue_chunk``
+    belong to simulated timing alone; setting either in sync mode is an error."""
+
     mode: str = "sync"
     latency_ms: float | None = None  # simulated mode: fixed latency; None: the measured one
     continue_chunk: bool = False
@@ -32,11 +40,21 @@ class Timing:
 
     def __post_init__(self):
         if self.mode not in TIMING_MODES:
-            raise ValueError(f"timing mode must be one of {TIMING_MODES}, got {self.mode!r}")
-        if self.latency_ms is not None and self.latency_ms < 0:
-            raise ValueError(f"latency must be >= 0 ms, got {self.latency_ms}")
+            raise SettingError("timing", f"must be one of {TIMING_MODES}, got {self.mode!r}")
+        if self.latency_ms is not None:
+            if self.mode != "simulated":
+                raise SettingError("latency_ms", "applies to simulated timing only")
+            if not math.isfinite(self.latency_ms) or self.latency_ms < 0:
+                raise SettingError("latency_ms", f"must be a finite number >= 0, got "
+                                                 f"{self.latency_ms}")
+        if self.continue_chunk and self.mode != "simulated":
+            raise SettingError("continue_chunk", "applies to simulated timing only")
         if self.warmup_calls < 0:
-            raise ValueError(f"warm-up calls must be >= 0, got {self.warmup_calls}")
+            raise SettingError("warmup_calls", f"must be >= 0, got {self.warmup_calls}")
+
+    @property
+    def simulated(self) -> bool:
+        return self.mode == "simulated"
 
 
 class PolicyFault(Exception):
@@ -95,22 +113,26 @@ def check_chunk(chunk: Any, action_shape: tuple[int, ...]) -> np.ndarray:
     return array
 
 
-def hold_command(env: Any) -> np.ndarray:
-    """What the robot does before its first command: hold its current targets."""
-    raw = getattr(env, "unwrapped", env)
-    if hasattr(raw, "hold_action"):
-        return np.asarray(raw.hold_action(), dtype=np.float32)
-    return np.zeros(env.action_space.shape, dtype=np.float32)
+HoldAction = Callable[[Any, "np.ndarray | None"], np.ndarray]  # (env, last action) -> action
 
 
 def run_episode(env: Any, policy: Any, env_id: str, seed: int, timing: Timing,
-                recorder: Recorder | None = None,
-                reset_options: dict | None = None) -> EpisodeOutcome:
+                recorder: Recorder | None = None, reset_options: dict | None = None, *,
+                hold: HoldAction | None = None,
+                traits: PolicyTraits | None = None) -> EpisodeOutcome:
     """Roll ``policy`` out for one episode of ``env`` from ``reset(seed=seed,
-    options=reset_options)`` (LIBERO: ``{"init_state_id": k}``).
+    options=reset_options)``. ``hold`` is what the robot is sent at a step with no new
+    command (default: the hold action of ``env_id``'s suite); ``traits`` the policy's
+    (default: read from it now).
 
     Never raises for a policy's misbehaviour: the episode ends and ``error`` says why.
     """
+    if hold is None:
+        from .registry import suite_for
+
+        hold = suite_for(env_id).hold_action
+    if traits is None:
+        traits = traits_of(policy)
     outcome = EpisodeOutcome()
     start = time.perf_counter()
     raw = env.unwrapped
@@ -142,8 +164,8 @@ def run_episode(env: Any, policy: Any, env_id: str, seed: int, timing: Timing,
     latencies = outcome.latencies_s
     # A policy with an observation history sees every observation, not only those it
     # acts on (Diffusion Policy's n_obs steps are consecutive control steps).
-    observe = getattr(policy, "observe", None)
-    served = hasattr(policy, "last_compute_s")
+    observe = traits.observe
+    served = traits.served
 
     def show(observation: dict) -> None:
         try:
@@ -193,12 +215,7 @@ def run_episode(env: Any, policy: Any, env_id: str, seed: int, timing: Timing,
             if delay_left:  # the policy is still thinking: the robot does not wait
                 delay_left -= 1
                 during += 1
-                if previous:
-                    action = previous.pop()
-                elif last_action is not None:
-                    action = last_action
-                else:
-                    action = hold_command(env)
+                action = previous.pop() if previous else hold(env, last_action)
             else:
                 action = chunk[next_row]
                 next_row += 1

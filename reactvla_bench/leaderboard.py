@@ -1,11 +1,12 @@
-"""Leaderboard tables and plots from result CSVs, laid out like the ReactVLA paper's.
+"""Leaderboard tables and plots from result CSVs.
 
-* ``roboimi``: one row per method, a mean cumulative reward column per RoboIMI task and the
-  inference latency (the paper's Table II).
-* ``libero``: success rate per LIBERO suite, their average, parameter count and latency
-  (the paper's Table I).
+* one table per suite with a layout (``Suite.layout``): a row per method, a column per task
+  group with the suite's headline metric (mean cumulative reward, or success rate with an
+  optional average and parameter count, as the ReactVLA paper's Tables I and II), and the
+  inference latency;
 * ``runs``: every (env, method) aggregate with episodes, reward, success and latency;
-  ``auto`` adds it, for the envs of neither suite (gymnasium-robotics, a user's own).
+  ``auto`` adds it for the envs that no suite's layout covers (gymnasium-robotics, a
+  user's own).
 
 The best value of each column is bold, with the direction right (reward and success:
 higher is better; latency and parameters: lower is better). Missing cells print "--".
@@ -19,29 +20,20 @@ from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 from pathlib import Path
 
+from .registry import layouts
 from .results import read_rows
+from .suites import Layout
 from .summary import Aggregate, aggregate
 
 FORMATS = ("md", "latex", "html", "csv")
-TABLES = ("auto", "roboimi", "libero", "runs")
+GENERIC_TABLES = ("auto", "runs")
 
 HIGHER, LOWER = "higher", "lower"
 
-ROBOIMI_TASKS = {  # column title -> env id (paper, Table II)
-    "Peg-in-Socket Reward": "RoboIMI-PegSocket-v0",
-    "Object Transfer Reward": "RoboIMI-Transfer-v0",
-}
-LIBERO_SUITES = ("Spatial", "Object", "Goal", "Long")  # paper, Table I
-_SUITE_ALIASES = {"10": "Long", "long": "Long", "spatial": "Spatial", "object": "Object",
-                  "goal": "Goal"}
 
-
-def libero_suite(env_id: str) -> str | None:
-    """'LIBERO-Spatial-...' -> 'Spatial' (LIBERO-10 is the Long suite); None otherwise."""
-    parts = env_id.split("-")
-    if len(parts) < 2 or parts[0].upper() != "LIBERO":
-        return None
-    return _SUITE_ALIASES.get(parts[1].lower(), parts[1] if parts[1] in LIBERO_SUITES else None)
+def table_names() -> list[str]:
+    """What ``--table`` takes: auto, runs and every suite layout's name."""
+    return [*GENERIC_TABLES, *layouts()]
 
 
 @dataclass
@@ -78,45 +70,39 @@ def _by_method(aggs: Sequence[Aggregate]) -> dict[str, list[Aggregate]]:
     return methods
 
 
-def roboimi_table(aggs: Sequence[Aggregate]) -> Table:
-    columns = [Column("Method", None)] + [Column(title, HIGHER) for title in ROBOIMI_TASKS]
+def _metric(layout: Layout, group: Sequence[Aggregate]) -> float | None:
+    """The layout's headline metric over the aggregates of one cell, episode-weighted."""
+    episodes = sum(a.episodes for a in group)
+    if not episodes:
+        return None
+    if layout.metric == "success":
+        return 100.0 * sum(a.successes for a in group) / episodes
+    return sum(a.reward_mean * a.episodes for a in group) / episodes
+
+
+def layout_table(layout: Layout, aggs: Sequence[Aggregate]) -> Table:
+    """The table of a suite's ``layout``, of the aggregates whose env it covers."""
+    columns = [Column("Method", None)]
+    columns += [Column(title, HIGHER, layout.digits) for title, _ in layout.columns]
+    if layout.average:
+        columns.append(Column("Average", HIGHER, layout.digits))
+    if layout.params:
+        columns.append(Column("Params", LOWER, 0))
     columns.append(Column("Latency (ms)", LOWER, 1))
+    covered = layout.env_ids()
     rows = []
-    for method, members in _by_method(
-            [a for a in aggs if a.env_id in ROBOIMI_TASKS.values()]).items():
-        by_env = {a.env_id: a for a in members}
-        cells: list = [method]
-        cells += [by_env[env].reward_mean if env in by_env else None
-                  for env in ROBOIMI_TASKS.values()]
-        cells.append(_pooled_latency(members))
-        rows.append(cells)
-    return Table("Mean cumulative reward on the RoboIMI tasks and policy inference latency.",
-                 columns, rows)
-
-
-def libero_table(aggs: Sequence[Aggregate]) -> Table:
-    columns = [Column("Method", None)] + [Column(suite, HIGHER, 1) for suite in LIBERO_SUITES]
-    columns += [Column("Average", HIGHER, 1), Column("Params", LOWER, 0),
-                Column("Latency (ms)", LOWER, 1)]
-    rows = []
-    libero = [a for a in aggs if libero_suite(a.env_id)]
-    for method, members in _by_method(libero).items():
-        suites: dict[str, list[Aggregate]] = {}
-        for agg in members:
-            suites.setdefault(libero_suite(agg.env_id), []).append(agg)
-        rates = []
-        for suite in LIBERO_SUITES:
-            group = suites.get(suite)
-            if group:
-                episodes = sum(a.episodes for a in group)
-                rates.append(100.0 * sum(a.successes for a in group) / episodes)
-            else:
-                rates.append(None)
-        average = sum(rates) / len(rates) if all(r is not None for r in rates) else None
-        params = next((a.policy_params for a in members if a.policy_params), None)
-        rows.append([method, *rates, average, params, _pooled_latency(members)])
-    return Table("Success rate (%) per LIBERO suite, parameters and inference latency.",
-                 columns, rows)
+    for method, members in _by_method([a for a in aggs if a.env_id in covered]).items():
+        cells = [_metric(layout, [a for a in members if a.env_id in ids]) if any(
+            a.env_id in ids for a in members) else None for _, ids in layout.columns]
+        row: list = [method, *cells]
+        if layout.average:
+            row.append(sum(cells) / len(cells) if all(c is not None for c in cells)
+                       else None)
+        if layout.params:
+            row.append(next((a.policy_params for a in members if a.policy_params), None))
+        row.append(_pooled_latency(members))
+        rows.append(row)
+    return Table(layout.caption, columns, rows)
 
 
 def runs_table(aggs: Sequence[Aggregate]) -> Table:
@@ -131,20 +117,22 @@ def runs_table(aggs: Sequence[Aggregate]) -> Table:
 
 
 def tables_for(aggs: Sequence[Aggregate], kind: str) -> list[Table]:
-    if kind == "roboimi":
-        return [roboimi_table(aggs)]
-    if kind == "libero":
-        return [libero_table(aggs)]
+    """The tables of ``kind``: a layout's name, ``runs``, or ``auto`` (a table per suite
+    layout that covers some results, then the runs table of the results none covers)."""
+    known = layouts()
     if kind == "runs":
         return [runs_table(aggs)]
-    chosen = []
-    if any(a.env_id in ROBOIMI_TASKS.values() for a in aggs):
-        chosen.append(roboimi_table(aggs))
-    if any(libero_suite(a.env_id) for a in aggs):
-        chosen.append(libero_table(aggs))
-    # Any other env (gymnasium-robotics, a user's own): the generic table, of those alone.
-    others = [a for a in aggs
-              if a.env_id not in ROBOIMI_TASKS.values() and not libero_suite(a.env_id)]
+    if kind in known:
+        return [layout_table(known[kind], aggs)]
+    if kind != "auto":
+        raise ValueError(f"unknown table {kind!r}; choose one of {', '.join(table_names())}")
+    chosen, covered = [], set()
+    for layout in known.values():
+        ids = layout.env_ids()
+        if any(a.env_id in ids for a in aggs):
+            chosen.append(layout_table(layout, aggs))
+            covered |= ids
+    others = [a for a in aggs if a.env_id not in covered]
     if others:
         chosen.append(runs_table(others))
     return chosen
@@ -243,19 +231,22 @@ def load(paths: Sequence[str | Path]) -> list[Aggregate]:
 # ---------------------------------------------------------------------------------- plot
 
 def plot(aggs: Sequence[Aggregate], path: str | Path) -> None:
-    """Success (LIBERO) or reward (RoboIMI, one panel per task) against latency per
-    method, on a log latency axis: the paper's Fig. 1."""
+    """Success (a panel per suite whose metric is success) or reward (a panel per env)
+    against latency per method, on a log latency axis: the paper's Fig. 1."""
     import matplotlib
 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
+    success_panels = {env_id: f"{layout.title or layout.name} success (%)"
+                      for layout in layouts().values() if layout.metric == "success"
+                      for env_id in layout.env_ids()}
     panels: dict[str, list[tuple[str, float, float]]] = {}
     for agg in aggs:
         if agg.latency_ms_mean is None:
             continue
-        if libero_suite(agg.env_id):
-            panels.setdefault("LIBERO success (%)", []).append(
+        if agg.env_id in success_panels:
+            panels.setdefault(success_panels[agg.env_id], []).append(
                 (agg.method, agg.latency_ms_mean, 100.0 * agg.success_rate))
         else:
             panels.setdefault(f"{agg.env_id} reward", []).append(

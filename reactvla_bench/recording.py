@@ -1,7 +1,7 @@
 """Episode recordings: MP4 videos of a presentation camera, and rerun ``.rrd`` timelines.
 
-Both are optional extras (``pip install reactvla-bench[video]`` / ``[rerun]``) and imported
-only when asked for. A recording never changes a result: frames are rendered from the
+Both are optional extras (``pip install -e '.[video]'`` / ``'.[rerun]'``) and imported only
+when asked for. A recording never changes a result: frames are rendered from the
 simulation state after each step, which rendering does not touch.
 """
 
@@ -11,6 +11,8 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
+
+from .suites import Episode
 
 BAR_HEIGHT = 6  # pixels of each overlay bar
 
@@ -30,7 +32,7 @@ def overlay_bars(frame: np.ndarray, reward_fraction: float, time_fraction: float
 class VideoRecorder:
     """An MP4 of ``env.render()`` at the control rate, with reward and time bars."""
 
-    def __init__(self, env: Any, path: Path):
+    def __init__(self, env: Any, path: Path, horizon: int | None = None):
         import imageio.v2 as imageio
 
         self.env = env
@@ -41,7 +43,7 @@ class VideoRecorder:
                                          macro_block_size=1, ffmpeg_log_level="error")
         raw = env.unwrapped
         self.max_reward = float(getattr(getattr(raw, "task", None), "max_reward", 1.0)) or 1.0
-        self.horizon = (env.spec.max_episode_steps if env.spec else None) or 1
+        self.horizon = horizon or (env.spec.max_episode_steps if env.spec else None) or 1
 
     def on_reset(self, obs: dict, info: dict) -> None:
         self.writer.append_data(overlay_bars(self.env.render(), 0.0, 0.0))
@@ -124,25 +126,15 @@ class Recorders:
             recorder.close()
 
 
-def episode_stem(config: Any, episode: int) -> str:
-    from .evaluate import episode_fields
-
-    fields = episode_fields(config, episode)
-    policy = config.policy.replace(":", ".")
-    if fields["task_id"] is None:
-        return f"{config.env_id}_{policy}_seed{fields['seed']}"
-    # LIBERO: one seed may serve every episode, so the task and the episode name the file
-    return f"{config.env_id}_task{fields['task_id']}_{policy}_ep{episode}_seed{fields['seed']}"
-
-
-def recorder_for(config: Any, env: Any, episode: int) -> Recorders | None:
-    """The recorders ``config`` asks for in episode ``episode``, or None."""
-    if config.record_episodes is not None and episode >= config.record_episodes:
+def recorder_for(config: Any, env: Any, episode: Episode) -> Recorders | None:
+    """The recorders a run's ``config`` asks for in ``episode``, or None."""
+    if config.record_episodes is not None and episode.index >= config.record_episodes:
         return None
     recorders: list = []
-    stem = episode_stem(config, episode)
+    stem = episode.stem(config.env_id, config.policy)
     if config.video_dir:
-        recorders.append(VideoRecorder(env, Path(config.video_dir) / f"{stem}.mp4"))
+        recorders.append(VideoRecorder(env, Path(config.video_dir) / f"{stem}.mp4",
+                                       episode.step_limit))
     if config.rerun_dir:
         instruction = getattr(env.unwrapped, "instruction", "")
         recorders.append(RerunRecorder(Path(config.rerun_dir) / f"{stem}.rrd", stem,

@@ -1,9 +1,13 @@
-"""The registries: environments (Gymnasium's) and policies (entry points).
+"""The registries: suites of environments and policies, both found through entry points.
 
-Policies register under the entry-point group ``reactvla_bench.policies``: the entry
-point's name is the policy name, its object a factory called as
-``factory(checkpoint=None, **overrides)`` that returns a policy. A package outside this repo
-adds ``--policy mine`` with one line of its own ``pyproject.toml``::
+Suites register under the entry-point group ``reactvla_bench.suites`` (``suites.py`` has the
+contract); the suite of an env id is the first that owns it, and any other Gymnasium id
+belongs to ``GymnasiumSuite``.
+
+Policies register under ``reactvla_bench.policies``: the entry point's name is the policy
+name, its object a factory called as ``factory(checkpoint=None, **overrides)`` that returns
+a policy. A package outside this repo adds ``--policy mine`` with one line of its own
+``pyproject.toml``::
 
     [project.entry-points."reactvla_bench.policies"]
     mine = "my_package.policy:MyPolicy"
@@ -13,103 +17,95 @@ adds ``--policy mine`` with one line of its own ``pyproject.toml``::
 
 from __future__ import annotations
 
-import contextlib
+import difflib
 import importlib
-import io
+import sys
+import warnings
 from collections.abc import Callable
 from importlib.metadata import entry_points
 from typing import Any
 
-import gymnasium as gym
+from .gymnasium_suite import GymnasiumSuite
+from .suites import SUITE_GROUP, Suite
 
 POLICY_GROUP = "reactvla_bench.policies"
 
-ROBOIMI_ENTRY_POINT = "reactvla_bench.envs.roboimi.env:RoboIMIEnv"
-ROBOIMI_HORIZON = 1000  # 20 s at 50 Hz (the task issue); override with max_episode_steps=
+# ------------------------------------------------------------------------------- suites
 
-# id -> keyword arguments of RoboIMIEnv
-ROBOIMI_ENVS = {
-    "RoboIMI-PegSocket-v0": {"task": "peg_socket"},
-    "RoboIMI-Transfer-v0": {"task": "transfer"},
-}
+_suites: list[Suite] | None = None
+_fallback = GymnasiumSuite()
 
 
-LIBERO_ENTRY_POINT = "reactvla_bench.envs.libero_wrappers.env:LiberoEnv"
-
-
-def libero_suites() -> dict[str, str]:
-    """env id -> LIBERO suite name (no LIBERO import: it is an optional dependency)."""
-    from .envs.libero_wrappers.protocols import SUITES
-
-    return SUITES
+def suites() -> list[Suite]:
+    """Every installed suite, by its ``order`` and then its name, each registered with
+    Gymnasium. A suite that fails to load is left out with a warning."""
+    global _suites
+    if _suites is None:
+        loaded = []
+        for point in entry_points(group=SUITE_GROUP):
+            try:
+                suite = point.load()()
+                suite.register()
+            except Exception as error:  # noqa: BLE001 - another package's fault
+                warnings.warn(f"suite {point.name!r} ({point.value}) cannot be loaded: "
+                              f"{type(error).__name__}: {error}", stacklevel=2)
+                continue
+            loaded.append(suite)
+        _suites = sorted(loaded, key=lambda suite: (suite.order, suite.name))
+    return _suites
 
 
 def register_envs() -> None:
-    """Register every environment id; safe to call more than once."""
-    for env_id, kwargs in ROBOIMI_ENVS.items():
-        if env_id not in gym.registry:
-            gym.register(id=env_id, entry_point=ROBOIMI_ENTRY_POINT, kwargs=kwargs,
-                         max_episode_steps=ROBOIMI_HORIZON)
-    for env_id, suite in libero_suites().items():
-        # No TimeLimit: the step limit depends on the suite and the protocol, so the env
-        # truncates itself (LiberoEnv.max_steps).
-        if env_id not in gym.registry:
-            gym.register(id=env_id, entry_point=LIBERO_ENTRY_POINT, kwargs={"suite": suite})
+    """Register every suite's environment ids; safe to call more than once."""
+    for suite in suites():
+        suite.register()
+
+
+def suite_for(env_id: str) -> Suite:
+    """The suite that owns ``env_id``; ``GymnasiumSuite`` for any other id."""
+    for suite in suites():
+        if suite.owns(env_id):
+            return suite
+    return _fallback
 
 
 def env_ids() -> list[str]:
-    """The environment ids this package registers."""
-    return [*ROBOIMI_ENVS, *libero_suites()]
-
-
-def is_schema_env(env_id: str) -> bool:
-    """Whether the env speaks our observation schema (DESIGN.md) and takes ``obs_mode``."""
-    return env_id in env_ids()
-
-
-# Packages whose import registers Gymnasium ids; tried, in order, for an id not yet known.
-ENV_PROVIDERS = ("gymnasium_robotics",)
+    """The environment ids the installed suites register."""
+    return [env_id for suite in suites() for env_id in suite.env_ids()]
 
 
 def ensure_registered(env_id: str) -> bool:
-    """Whether ``env_id`` can be made, importing what registers it: our envs, an id in
-    Gymnasium's ``module:Env-v0`` form, or an id of an installed provider package
-    (gymnasium-robotics' Fetch, Shadow Hand, Franka Kitchen, ...)."""
+    """Whether ``env_id`` can be made: a suite's id, a registered Gymnasium id, or one an
+    import registers (``module:Env-v0``, gymnasium-robotics' ids)."""
+    import gymnasium as gym
+
     register_envs()
-    if ":" in env_id:
-        module, _, env_id = env_id.partition(":")
-        try:
-            importlib.import_module(module)
-        except ImportError:
-            return False
-    if env_id in gym.registry:
+    if suite_for(env_id) is not _fallback and env_id in gym.registry:
         return True
-    for module in ENV_PROVIDERS:
-        try:
-            # gymnasium-robotics prints a note on its Adroit v1 rewards at import
-            with contextlib.redirect_stdout(io.StringIO()), \
-                    contextlib.redirect_stderr(io.StringIO()):
-                gym.register_envs(importlib.import_module(module))
-        except ImportError:
-            continue
-        if env_id in gym.registry:
-            return True
-    return False
+    return _fallback.ensure_registered(env_id)
 
 
-def is_libero(env_id: str) -> bool:
-    return env_id in libero_suites()
+def is_schema_env(env_id: str) -> bool:
+    """Whether the env speaks the reactvla-bench observation schema and takes ``obs_mode``."""
+    return suite_for(env_id).schema
 
 
-def make_expert_for(env_id: str):
-    """The scripted expert of a registered environment (RoboIMI tasks have one)."""
-    spec = gym.spec(env_id)
-    if spec.entry_point != ROBOIMI_ENTRY_POINT:
-        raise ValueError(f"environment {env_id!r} has no scripted expert")
-    from .envs.roboimi.experts import make_expert
+def make_expert_for(env_id: str) -> Any:
+    """The scripted expert of ``env_id``, where its suite has one (RoboIMI's tasks)."""
+    return suite_for(env_id).expert(env_id)
 
-    return make_expert(spec.kwargs["task"])
 
+def layouts() -> dict[str, Any]:
+    """Table name -> the ``Layout`` of every suite that has one."""
+    found = {}
+    for suite in suites():
+        layout = suite.layout()
+        if layout is not None:
+            found[layout.name] = layout
+    return found
+
+
+# ----------------------------------------------------------------------------- policies
 
 class UnknownPolicyError(ValueError):
     """No policy is registered under the requested name."""
@@ -144,9 +140,11 @@ def policy_factory(name: str) -> Callable[..., Any]:
         try:
             return getattr(importlib.import_module(module), attribute)
         except (ImportError, AttributeError) as error:
-            raise UnknownPolicyError(f"cannot load policy {name!r}: {error}") from None
-    import difflib
-
+            hint = ""
+            if isinstance(error, ModuleNotFoundError) and error.name == module \
+                    and "" not in sys.path:
+                hint = " (a module in the current folder needs PYTHONPATH=.)"
+            raise UnknownPolicyError(f"cannot load policy {name!r}: {error}{hint}") from None
     match = difflib.get_close_matches(name, policy_names(), n=1, cutoff=0.4)
     hint = f" (did you mean {match[0]!r}?)" if match else ""
     raise UnknownPolicyError(

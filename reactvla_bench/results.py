@@ -1,4 +1,5 @@
-"""Result CSVs (DESIGN.md, "Results"): one row per finished episode, never lost.
+"""Result CSVs (docs/architecture.md, "The results schema"): one row per finished episode,
+never lost.
 
 Each row is written with one ``write`` under an exclusive ``flock``, then flushed and
 fsynced, so a run killed at any instant leaves at most a partial last line (dropped when
@@ -36,9 +37,9 @@ SETTINGS = [
     "warmup_calls",  # calls left out of the latency statistics (still executed)
     "policy_params",  # parameter count, where the policy reports one
     "checkpoint_digest", "policy_kwargs", "env_kwargs", "max_steps",
-    "task_id",  # suites of several tasks (LIBERO): the task's index in its suite
-    "init_state_id",  # LIBERO: which of the task's fixed initial states the episode began in
-    "protocol",  # LIBERO: the evaluation protocol (lerobot, openvla)
+    "task_id",  # envs of several tasks: the task's index
+    "init_state_id",  # envs of fixed initial states: the one the episode began in
+    "protocol",  # suites of several evaluation protocols: the one followed
     "success_at_end",  # info["is_success"] at the episode's last step
     "server_ms_mean",  # a served policy: the server's own compute time per call
     "transport_ms_mean",  # a served policy: end-to-end latency less server time, per call

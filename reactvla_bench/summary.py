@@ -55,7 +55,7 @@ class Aggregate:
     checkpoint: str
     timing: str  # "" for sync, else e.g. "simulated 100 ms"
     kwargs: str  # the policy overrides, e.g. "sampler=ddim, inference_steps=10"
-    protocol: str  # LIBERO's evaluation protocol ("lerobot", "openvla"); "" elsewhere
+    protocol: str  # the suite's evaluation protocol, where it has several; "" elsewhere
     episodes: int
     errors: int
     reward_mean: float
@@ -98,7 +98,7 @@ class Aggregate:
 
 def aggregate(rows: list[Mapping[str, str]]) -> list[Aggregate]:
     """One aggregate per (env, policy, checkpoint, overrides, timing, protocol), in
-    first-seen order; the tasks of a LIBERO suite pool into one."""
+    first-seen order; the tasks of an env of several tasks pool into one."""
     groups: dict[tuple[str, ...], list[Mapping[str, str]]] = {}
     for row in rows:
         key = (row["env_id"], row["policy"], row["checkpoint"], kwargs_label(row),

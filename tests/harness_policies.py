@@ -106,3 +106,55 @@ class LookingPolicy(HoldPolicy):
         nudge = 1e-3 * float(obs["images"]["top"].mean()) / 255.0 + 1e-4 * (self.seen % 7)
         action[0, :7] += nudge
         return np.clip(action, self._space.low, self._space.high)
+
+
+class NudgeThenWait:
+    """Commands one large move, then only thinks: each later call returns a chunk of one
+    "stay" action. Every observation and call is logged as a JSON line to ``log``.
+
+    On a delta env (the state is not the action layout: LIBERO) the move is a delta of
+    ``size`` along x, the gripper open; on a joint-target env (RoboIMI) it is the current
+    joints with ``size`` rad added to every arm joint, commanded ``repeat`` times so that the
+    arm has arrived before the next call. ``events`` keeps the log in memory too.
+    """
+
+    required_obs = ("state",)
+
+    def __init__(self, checkpoint=None, log: str = "", size: float = 1.0, repeat: int = 1):
+        self.log, self.size, self.repeat = log, size, repeat
+
+    def _write(self, event: dict) -> None:
+        import json
+
+        self.events.append(event)
+        if self.log:
+            with open(self.log, "a") as handle:
+                handle.write(json.dumps(event) + "\n")
+
+    def reset(self, task):
+        self.space, self.calls, self.state, self.events = task.action_space, 0, None, []
+
+    def observe(self, obs):
+        self.state = np.asarray(obs["state"], dtype=np.float32)
+        self._write({"kind": "obs", "state": self.state.tolist()})
+
+    def infer(self, obs):
+        self.calls += 1
+        self._write({"kind": "infer", "call": self.calls})
+        shape = self.space.shape
+        joint_targets = self.state.shape == shape
+        if joint_targets:
+            stay = self.state.copy()
+        else:
+            stay = np.zeros(shape, dtype=np.float32)
+            stay[-1] = -1.0  # the gripper open, as before the first command
+        if self.calls > 1:
+            return stay[None]
+        move = stay.copy()
+        if joint_targets:
+            move[:7] += self.size
+            move[8:15] += self.size
+        else:
+            move[0] = self.size
+        move = np.clip(move, self.space.low, self.space.high)
+        return np.repeat(move[None], self.repeat, axis=0)

@@ -65,7 +65,7 @@ def test_roboimi_table_markdown_bolds_the_best_in_each_direction(roboimi_csv):
 
 
 def test_libero_table_success_average_params_latency(libero_csv):
-    table = leaderboard.libero_table(leaderboard.load([libero_csv]))
+    (table,) = leaderboard.tables_for(leaderboard.load([libero_csv]), "libero")
     assert [c.title for c in table.columns] == ["Method", "Spatial", "Object", "Goal", "Long",
                                                 "Average", "Params", "Latency (ms)"]
     rows = {row[0]: row for row in table.rows}

@@ -69,7 +69,7 @@ def test_policy_trains_and_runs_in_the_harness(policy, demos, tmp_path):
 def test_samples_windows_padding_and_dropped_ends(demos):
     import h5py
 
-    from reactvla_bench.datasets import load_demos
+    from reactvla_bench.policies.common.datasets import load_demos
 
     with h5py.File(demos) as file:
         lengths = [file[f"data/demo_{i}/actions"].shape[0] for i in range(len(file["data"]))]

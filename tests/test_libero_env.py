@@ -209,3 +209,32 @@ def test_reactvla_trains_on_libero_data_and_runs_on_the_suite(libero, tmp_path):
     (row,) = read_rows(out)
     assert row["error"] == "" and row["steps"] == "6" and int(row["inference_calls"]) >= 1
     assert row["task_id"] == "1" and row["protocol"] == "lerobot"
+
+
+def test_results_of_the_previous_version_resume_unchanged(libero, tmp_path):
+    """A LIBERO file of 0.1.0 (tests/data/README.md): its rows are found on resume, and
+    replaying its episodes gives the same values in every measured column."""
+    import shutil
+
+    from reactvla_bench.results import TIMING_COLUMNS
+
+    previous = os.path.join(os.path.dirname(__file__), "data", "results_v0_1_0_libero.csv")
+    path = tmp_path / "old.csv"
+    shutil.copy(previous, path)
+    base = [sys.executable, "-m", "reactvla_bench.cli", "run", "--policy", "random", "--env",
+            "LIBERO-Spatial-v0", "--task-ids", "0,3", "--episodes", "2", "--max-steps", "5"]
+    resumed = subprocess.run([*base, "--out", str(path)], capture_output=True, text=True,
+                             timeout=900)
+    assert resumed.returncode == 0, resumed.stderr
+    assert "0 episodes played" in resumed.stdout and "4 already in the file" in resumed.stdout
+    fresh = tmp_path / "fresh.csv"
+    replayed = subprocess.run([*base, "--out", str(fresh)], capture_output=True, text=True,
+                              timeout=900)
+    assert replayed.returncode == 0, replayed.stderr
+    volatile = TIMING_COLUMNS | {"git_commit", "host", "package_version", "torch_version",
+                                 "python_version", "mujoco_version"}
+    old, new = read_rows(previous), read_rows(fresh)
+    assert len(old) == len(new) == 4
+    for before, after in zip(old, new, strict=True):
+        assert {k: v for k, v in after.items() if k not in volatile} == {
+            k: v for k, v in before.items() if k not in volatile}

@@ -13,7 +13,8 @@ import pytest
 
 from reactvla_bench.envs.libero_wrappers import loader
 from reactvla_bench.envs.libero_wrappers.protocols import PROTOCOLS, SUITE_TASKS, SUITES
-from reactvla_bench.evaluate import RunConfig, episode_fields
+from reactvla_bench.evaluate import RunConfig
+from reactvla_bench.plan import episode_fields
 from reactvla_bench.results import COLUMNS, ResultsFile, read_rows
 
 
@@ -144,7 +145,7 @@ def test_a_foreign_csv_is_refused(tmp_path):
 def test_libero_demonstrations_load_in_our_schema(tmp_path):
     from libero_data import INSTRUCTION, write_libero_hdf5
 
-    from reactvla_bench.datasets import load_demos
+    from reactvla_bench.policies.common.datasets import load_demos
 
     path = tmp_path / "libero.hdf5"
     write_libero_hdf5(path, demos=2, steps=10, size=16)

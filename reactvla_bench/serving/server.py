@@ -27,7 +27,7 @@ from websockets.exceptions import ConnectionClosed
 from websockets.sync.server import ServerConnection, serve
 
 from .. import __version__
-from ..policies.base import TaskSpec, required_obs
+from ..policies.base import PolicyTraits, TaskSpec, traits_of
 from .wire import (
     DEFAULT_MAX_FRAME_BYTES,
     PROTOCOL_VERSION,
@@ -43,15 +43,14 @@ HARD_LIMIT_FACTOR = 4  # frames over this many times the limit are not even read
 
 def policy_info(policy: Any, name: str) -> dict[str, Any]:
     """What a client learns at hello: enough to build the env the policy needs."""
-    from ..evaluate import policy_parameter_count
-
+    traits = traits_of(policy)
     return {
         "policy": name,
-        "required_obs": list(required_obs(policy)),
-        "env_kwargs": dict(getattr(policy, "env_kwargs", {})),
-        "has_observe": callable(getattr(policy, "observe", None)),
-        "raw_obs": bool(getattr(policy, "raw_obs", False)),
-        "num_parameters": policy_parameter_count(policy),
+        "required_obs": list(traits.required_obs),
+        "env_kwargs": dict(traits.env_kwargs),
+        "has_observe": traits.observe is not None,
+        "raw_obs": traits.raw_obs,
+        "num_parameters": traits.num_parameters,
     }
 
 
@@ -178,6 +177,7 @@ class PolicyServer:
         return None
 
     def _serve(self, connection: ServerConnection, policy: Any) -> None:
+        traits = traits_of(policy)
         while True:
             frame = connection.recv()
             if len(frame) > self.max_frame_bytes:
@@ -186,7 +186,7 @@ class PolicyServer:
                 continue
             try:
                 message = decode(frame)
-                reply = self._answer(policy, message)
+                reply = self._answer(policy, traits, message)
             except WireError as error:
                 reply = {"type": "error", "message": f"malformed frame: {error}"}
             if reply is None:  # the client said goodbye
@@ -197,7 +197,8 @@ class PolicyServer:
             except WireError as error:
                 self._reply_error(connection, f"policy output cannot be sent: {error}")
 
-    def _answer(self, policy: Any, message: dict[str, Any]) -> dict[str, Any] | None:
+    def _answer(self, policy: Any, traits: PolicyTraits,
+                message: dict[str, Any]) -> dict[str, Any] | None:
         kind = message["type"]
         if kind == "bye":
             return None
@@ -212,7 +213,7 @@ class PolicyServer:
             except (KeyError, TypeError, ValueError) as error:
                 return {"type": "error", "message": f"malformed task: {error!r}"}
         if kind == "check":  # the env's spaces, before any episode (check_spaces)
-            check = getattr(policy, "check_spaces", None)
+            check = traits.check_spaces
             if check is None:
                 return {"type": "ok"}
             try:
@@ -232,7 +233,10 @@ class PolicyServer:
                 return {"type": "action", "action": np.asarray(action, dtype=np.float32),
                         "compute_s": compute}
             if kind == "observe":
-                policy.observe(message["obs"])
+                if traits.observe is None:
+                    return {"type": "error", "message": "the policy keeps no observation "
+                                                        "history: it takes no 'observe'"}
+                traits.observe(message["obs"])
             else:
                 policy.reset(task)
             return {"type": "ok"}

@@ -97,8 +97,7 @@ class LeRobotPolicy:
         # Diffusion predicts from its observation queues, which select_action fills; we fill
         # them the same way, from every observation (observe), so its n_obs_steps history
         # is one of consecutive control steps.
-        if self.kind == "diffusion":
-            self.observe = self._observe
+        self.observes = self.kind == "diffusion"
 
     def _camera_map(self, given: dict[str, str]) -> dict[str, str]:
         """Checkpoint image key -> our camera name, checked against the checkpoint."""
@@ -145,7 +144,7 @@ class LeRobotPolicy:
         processed = self.preprocess(batch)
         return {key: value for key, value in processed.items() if value is not None}
 
-    def _observe(self, obs: dict) -> None:
+    def observe(self, obs: dict) -> None:
         from lerobot.policies.utils import populate_queues
 
         torch = self._torch

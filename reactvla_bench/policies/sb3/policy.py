@@ -17,7 +17,8 @@ from typing import Any
 import gymnasium as gym
 import numpy as np
 
-from ..base import OBS_KEYS, TaskSpec
+from ...envs.schema import OBS_KEYS
+from ..base import TaskSpec
 from .spaces import flat_obs, flat_space, is_nested, schema_keys
 
 # The module folder of each algorithm's policies -> (package, class). DDPG saves TD3's

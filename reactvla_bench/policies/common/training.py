@@ -16,8 +16,6 @@ from typing import Any
 import torch
 from tqdm import tqdm
 
-from reactvla_bench.datasets import load_demos
-
 from .checkpoint import (
     load_optimizer,
     load_weights,
@@ -26,6 +24,7 @@ from .checkpoint import (
     save_optimizer,
     save_weights,
 )
+from .datasets import load_demos
 from .normalize import fit_normalizer
 
 

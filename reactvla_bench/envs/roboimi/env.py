@@ -10,6 +10,7 @@ import numpy as np
 from gymnasium import spaces
 from gymnasium.utils import EzPickle
 
+from ..schema import OBS_MODES, check_obs_mode
 from .contacts import ContactPairs
 from .kinematics import ARM_JOINTS
 from .peg_socket import PegSocketTask
@@ -18,7 +19,6 @@ from .task import Task
 from .transfer import TransferTask
 
 TASKS: dict[str, type[Task]] = {"peg_socket": PegSocketTask, "transfer": TransferTask}
-OBS_MODES = ("pixels", "state", "all")
 CAMERAS = ("top", "left_wrist", "right_wrist")
 ARMS = ("left", "right")
 
@@ -107,8 +107,7 @@ class RoboIMIEnv(gym.Env, EzPickle):
         )
         if task not in TASKS:
             raise ValueError(f"unknown RoboIMI task {task!r}; choose one of {sorted(TASKS)}")
-        if obs_mode not in OBS_MODES:
-            raise ValueError(f"obs_mode must be one of {OBS_MODES}, got {obs_mode!r}")
+        check_obs_mode(obs_mode)
         if render_mode not in (None, "rgb_array"):
             raise ValueError(f"render_mode must be None or 'rgb_array', got {render_mode!r}")
         height, width = (image_size, image_size) if isinstance(image_size, int) else image_size
@@ -156,10 +155,10 @@ class RoboIMIEnv(gym.Env, EzPickle):
                                 (self.action_space.high + margin).astype(np.float32),
                                 dtype=np.float32)
         }
-        if self.obs_mode in ("pixels", "all"):
+        if "images" in OBS_MODES[self.obs_mode]:
             image = spaces.Box(0, 255, shape=(*self._image_shape, 3), dtype=np.uint8)
             fields["images"] = spaces.Dict({camera: image for camera in CAMERAS})
-        if self.obs_mode in ("state", "all"):
+        if "env_state" in OBS_MODES[self.obs_mode]:
             bound = np.tile([10.0] * 3 + [1.0] * 4, len(self.task.objects)).astype(np.float32)
             fields["env_state"] = spaces.Box(-bound, bound, dtype=np.float32)
         return spaces.Dict(fields)

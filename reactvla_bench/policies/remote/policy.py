@@ -55,8 +55,7 @@ class RemotePolicy:
         self.env_kwargs = dict(self.info.get("env_kwargs") or {})
         self.raw_obs = bool(self.info.get("raw_obs"))
         self.num_parameters = self.info.get("num_parameters")
-        if self.info.get("has_observe"):
-            self.observe = self._observe
+        self.observes = bool(self.info.get("has_observe"))  # the served policy's own trait
 
     # ------------------------------------------------------------------------ connection
 
@@ -140,5 +139,5 @@ class RemotePolicy:
         self.last_compute_s = float(reply.get("compute_s", float("nan")))
         return reply["action"]
 
-    def _observe(self, obs: dict) -> None:
+    def observe(self, obs: dict) -> None:
         self._request({"type": "observe", "obs": obs})

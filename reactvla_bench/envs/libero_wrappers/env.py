@@ -1,4 +1,4 @@
-"""LIBERO tasks as Gymnasium environments, in the observation schema of DESIGN.md."""
+"""LIBERO tasks as Gymnasium environments, in the observation schema of ``envs/schema.py``."""
 
 from __future__ import annotations
 
@@ -15,10 +15,10 @@ import numpy as np
 from gymnasium import spaces
 from gymnasium.utils import EzPickle
 
+from ..schema import OBS_MODES, check_obs_mode
 from .loader import libero
 from .protocols import SETTLE_ACTION, SUITES, get_protocol
 
-OBS_MODES = ("pixels", "state", "all")
 CAMERAS = {"agentview": "agentview_image", "wrist": "robot0_eye_in_hand_image"}
 CONTROL_HZ = 20.0  # robosuite's default control_freq, which LIBERO's data was recorded at
 
@@ -118,8 +118,7 @@ class LiberoEnv(gym.Env, EzPickle):
         if suite not in SUITES.values():
             raise ValueError(f"unknown LIBERO suite {suite!r}; choose one of "
                              f"{sorted(SUITES.values())}")
-        if obs_mode not in OBS_MODES:
-            raise ValueError(f"obs_mode must be one of {OBS_MODES}, got {obs_mode!r}")
+        check_obs_mode(obs_mode)
         if render_mode not in (None, "rgb_array"):
             raise ValueError(f"render_mode must be None or 'rgb_array', got {render_mode!r}")
         if not isinstance(image_size, int) or image_size <= 0:
@@ -147,7 +146,7 @@ class LiberoEnv(gym.Env, EzPickle):
         self.render_mode = render_mode
         self.image_size = image_size
         self.control_hz = CONTROL_HZ
-        self.uses_cameras = obs_mode in ("pixels", "all") or render_mode is not None
+        self.uses_cameras = "images" in OBS_MODES[obs_mode] or render_mode is not None
         self._env = None  # built on first use, inside the process that steps it
         self._steps = 0
         self._last_frame: np.ndarray | None = None
@@ -156,10 +155,10 @@ class LiberoEnv(gym.Env, EzPickle):
         # antipodal flip has a norm up to 2 pi, and the Panda's fingers move within 5 cm.
         high = np.array([10.0] * 3 + [2 * np.pi] * 3 + [0.1] * 2, np.float32)
         fields: dict[str, spaces.Space] = {"state": spaces.Box(-high, high, dtype=np.float32)}
-        if obs_mode in ("pixels", "all"):
+        if "images" in OBS_MODES[obs_mode]:
             image = spaces.Box(0, 255, shape=(image_size, image_size, 3), dtype=np.uint8)
             fields["images"] = spaces.Dict({camera: image for camera in CAMERAS})
-        if obs_mode in ("state", "all"):
+        if "env_state" in OBS_MODES[obs_mode]:
             size = self._simulator().env._get_observations()["object-state"].shape[0]
             # object-state: positions and relative positions (m), unit quaternions
             fields["env_state"] = spaces.Box(-10.0, 10.0, shape=(size,), dtype=np.float32)

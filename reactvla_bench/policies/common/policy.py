@@ -39,8 +39,8 @@ class CheckpointPolicy:
         self.n_obs = getattr(self.config, "n_obs", 1)
         self.history: deque = deque(maxlen=self.n_obs)
         self._observed = False  # whether observe() has already added the current obs
-        if self.n_obs == 1:
-            self.observe = None  # no history to keep: the harness skips the per-step call
+        # No history to keep with one observation: the harness then skips observe().
+        self.observes = self.n_obs > 1
         self.uses_images = getattr(self.config, "uses_images", bool(self.config.cameras))
         keys = ["state"]
         if self.uses_images:
@@ -104,8 +104,8 @@ class CheckpointPolicy:
         return out
 
     def observe(self, obs: dict) -> None:
-        """Every observation of the episode, in order (the harness calls this each step);
-        present only where the model takes n_obs > 1 observations."""
+        """Every observation of the episode, in order (the harness calls this each step
+        where the model takes n_obs > 1 observations: ``observes``)."""
         self._push(self._tensors(obs))
         self._observed = True
 

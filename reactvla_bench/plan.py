@@ -1,0 +1,122 @@
+"""A run's plan: its episodes, made once by the env's suite, and the rows they become
+(docs/architecture.md, "Data flow").
+
+``plan_run`` asks the suite of ``config.env_id`` for its episodes (``Suite.plan``) and gives
+each its resume key; ``make_row`` turns an episode and its outcome into a result row. The
+worker pool, the resume logic, the recordings and the summary all take these ``Episode``
+values; none recomputes a seed, a task or a key.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+from dataclasses import dataclass
+from datetime import datetime, timezone
+from typing import Any
+
+from .config import RunConfig
+from .harness import EpisodeOutcome
+from .registry import suite_for
+from .results import checkpoint_digest, format_value, provenance, resume_key
+from .stats import percentiles_ms
+from .suites import Episode, PlanSettings, Suite
+
+
+def settings_of(config: RunConfig) -> PlanSettings:
+    return PlanSettings(env_id=config.env_id, episodes=config.episodes, seed=config.seed,
+                        task_ids=config.task_ids, max_steps=config.max_steps,
+                        env_kwargs=dict(config.env_kwargs))
+
+
+def _json(value: dict[str, Any]) -> str:
+    return json.dumps(value, sort_keys=True, default=str)
+
+
+@dataclass(frozen=True)
+class Plan:
+    """The episodes of one run, in the order they are handed out, and what is common to
+    all their rows."""
+
+    config: RunConfig
+    suite: Suite
+    digest: str  # the checkpoint's (results.checkpoint_digest), hashed once
+    episodes: tuple[Episode, ...]
+
+    def settings_fields(self) -> dict[str, Any]:
+        """The run's settings that, with an episode's own fields, identify its result."""
+        config, timing = self.config, self.config.timing
+        return {
+            "env_id": config.env_id,
+            "policy": config.policy,
+            "checkpoint_digest": self.digest,
+            "timing_mode": timing.mode,
+            "latency_ms_fixed": timing.latency_ms if timing.simulated else None,
+            "continue_chunk": timing.continue_chunk if timing.simulated else None,
+            "policy_kwargs": _json(config.policy_kwargs),
+            "max_steps": config.max_steps,
+        }
+
+    def identity(self, episode: Episode) -> dict[str, Any]:
+        """Every column of RESUME_KEY (and the episode's index) for ``episode``."""
+        return {**self.settings_fields(), "episode": episode.index,
+                "env_kwargs": _json(episode.env_kwargs), **episode.fields()}
+
+
+def plan_run(config: RunConfig) -> Plan:
+    """The plan of ``config``: its suite's episodes, each with its resume key."""
+    suite = suite_for(config.env_id)
+    plan = Plan(config=config, suite=suite, digest=checkpoint_digest(config.checkpoint),
+                episodes=())
+    episodes = []
+    for episode in suite.plan(settings_of(config)):
+        key = resume_key({name: format_value(value)
+                          for name, value in plan.identity(episode).items()})
+        episodes.append(dataclasses.replace(episode, key=key))
+    return dataclasses.replace(plan, episodes=tuple(episodes))
+
+
+def episode_fields(config: RunConfig, index: int) -> dict[str, Any]:
+    """The identifying fields (seed, task, initial state, protocol) of episode ``index`` of
+    the run's first task, by its suite's rule; for any index, planned or not."""
+    suite = suite_for(config.env_id)
+    settings = settings_of(config)
+    return suite.episode(settings, suite.tasks(settings)[0], index).fields()
+
+
+def make_row(plan: Plan, episode: Episode, outcome: EpisodeOutcome,
+             policy_params: int | None) -> dict[str, Any]:
+    """The result row of ``episode`` (results.COLUMNS)."""
+    config = plan.config
+    warmup = config.timing.warmup_calls
+    latency = percentiles_ms(outcome.latencies_s, warmup)
+    server = percentiles_ms(outcome.server_s, warmup)
+    transport = percentiles_ms([total - inside for total, inside in
+                                zip(outcome.latencies_s, outcome.server_s, strict=False)], warmup)
+    steps = max(outcome.steps, 1)
+    return {
+        **plan.identity(episode),
+        "checkpoint": config.checkpoint or "",
+        "cumulative_reward": outcome.cumulative_reward,
+        "max_reward": outcome.max_reward,
+        "success": outcome.success,
+        "success_at_end": outcome.success_at_end,
+        "steps": outcome.steps,
+        "steps_to_success": outcome.steps_to_success,
+        "inference_calls": len(outcome.latencies_s),
+        "latency_ms_mean": latency["mean"],
+        "latency_ms_p50": latency["p50"],
+        "latency_ms_p95": latency["p95"],
+        "latency_ms_p99": latency["p99"],
+        "env_step_ms_mean": 1000.0 * outcome.env_step_s / steps,
+        "wall_s": outcome.wall_s,
+        "error": outcome.error,
+        "steps_during_inference": outcome.steps_during_inference,
+        "amortized_latency_ms": 1000.0 * sum(outcome.latencies_s) / steps,
+        "warmup_calls": config.timing.warmup_calls,
+        "policy_params": policy_params,
+        "server_ms_mean": server["mean"],
+        "transport_ms_mean": transport["mean"],
+        **provenance(config.device),
+        "finished_at": datetime.now(timezone.utc).isoformat(timespec="seconds"),
+    }

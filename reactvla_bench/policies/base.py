@@ -1,0 +1,108 @@
+"""The policy protocol and its optional traits (docs/architecture.md, "The policy contract").
+
+A policy is anything with ``reset(task)`` once per episode and ``infer(obs)`` returning the
+``(K, action_dim)`` float32 numpy actions to execute before the next call: an action chunk,
+``K = 1`` for a per-step policy. Returning host arrays means GPU work has finished when
+``infer`` returns, so the harness's timer around it measures the true latency.
+
+Everything else a policy may tell the harness is an optional attribute, a *trait*. The
+traits are declared once, in ``TRAITS`` below, with their defaults and meanings, and read
+through ``traits_of`` alone: no other module looks for an optional attribute of a policy.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable, Mapping
+from dataclasses import dataclass, field
+from typing import Any, Protocol, runtime_checkable
+
+import gymnasium as gym
+import numpy as np
+
+from ..envs.schema import OBS_KEYS
+
+
+@dataclass(frozen=True)
+class TaskSpec:
+    """What a policy is told about the episode it is about to play."""
+
+    env_id: str
+    instruction: str
+    observation_space: gym.Space
+    action_space: gym.Space
+    control_hz: float
+    seed: int | None = None  # the episode's reset seed (replay uses it to find its demo)
+    extras: dict[str, Any] = field(default_factory=dict)
+
+
+@runtime_checkable
+class Policy(Protocol):
+    def reset(self, task: TaskSpec) -> None: ...
+
+    def infer(self, obs: dict) -> np.ndarray: ...
+
+
+# attribute -> (default, meaning). The README's "Write your own policy" lists these.
+TRAITS: dict[str, tuple[Any, str]] = {
+    "required_obs": (("images", "state"),
+                     "the observation keys the policy reads (of images, state, env_state); "
+                     "the env is built with the cheapest obs_mode that gives them"),
+    "env_kwargs": ({}, "gym.make arguments the policy needs, e.g. {'image_size': 224}; the "
+                       "user's --env-kwargs win"),
+    "observe": (None, "observe(obs): called with every observation (after reset and after "
+                      "each step, before any infer on it), for a policy with an observation "
+                      "history; infer alone sees an observation only every K steps"),
+    "observes": (None, "False turns a defined observe() off (a model built without a "
+                       "history); default: whether observe is defined"),
+    "raw_obs": (False, "True: the policy reads any env's own observation (SB3) or none "
+                       "(random), so it may run on envs outside the observation schema"),
+    "check_spaces": (None, "check_spaces(observation_space, action_space, env_id): raises "
+                           "ValueError when a checkpoint does not fit the env; called once "
+                           "before any episode"),
+    "num_parameters": (None, "an int, or a method returning one: the parameter count shown "
+                             "in the results"),
+    "last_compute_s": (None, "a served policy: the server's own compute time of the last "
+                             "infer, recorded beside the end-to-end latency"),
+}
+
+
+@dataclass(frozen=True)
+class PolicyTraits:
+    """A policy's traits, read once (``traits_of``) and then used on the hot path."""
+
+    required_obs: tuple[str, ...]
+    env_kwargs: Mapping[str, Any]
+    observe: Callable[[dict], None] | None  # None: the harness never calls it
+    raw_obs: bool
+    check_spaces: Callable[[gym.Space, gym.Space, str], None] | None
+    num_parameters: int | None
+    served: bool  # whether last_compute_s is reported after each infer
+
+
+def traits_of(policy: Any) -> PolicyTraits:
+    """The traits of ``policy``, each its declared value or the default of ``TRAITS``."""
+    def trait(name: str) -> Any:
+        return getattr(policy, name, TRAITS[name][0])
+
+    keys = tuple(trait("required_obs"))
+    unknown = set(keys) - set(OBS_KEYS)
+    if unknown:
+        raise ValueError(f"policy asks for unknown observation keys {sorted(unknown)}")
+    observe = trait("observe")
+    observes = trait("observes")
+    if not callable(observe) or observes is False:
+        observe = None
+    count = trait("num_parameters")
+    if callable(count):
+        count = count()
+    check = trait("check_spaces")
+    return PolicyTraits(
+        required_obs=keys,
+        env_kwargs=dict(trait("env_kwargs") or {}),
+        observe=observe,
+        raw_obs=bool(trait("raw_obs")),
+        check_spaces=check if callable(check) else None,
+        num_parameters=None if count is None else int(count),
+        served=hasattr(policy, "last_compute_s"),
+    )
+
