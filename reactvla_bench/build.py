@@ -119,7 +119,7 @@ class Player:
         recorder = recorder_for(config, env, episode)
         outcome = run_episode(env, self.policy, config.env_id, episode.seed, config.timing,
                               recorder, episode.reset_options, hold=self.plan.suite.hold_action,
-                              traits=self.traits)
+                              traits=self.traits, step_cap=episode.step_limit)
         return make_row(self.plan, episode, outcome, self.traits.num_parameters)
 
     def close(self) -> None:

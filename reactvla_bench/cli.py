@@ -9,6 +9,7 @@ from __future__ import annotations
 import argparse
 import ast
 import difflib
+import signal
 import sys
 from collections.abc import Sequence
 from pathlib import Path
@@ -21,6 +22,7 @@ from .registry import env_ids
 from .suites import DEFAULT_EPISODES
 
 EXIT_USAGE = 2
+EXIT_INCOMPLETE = 3  # the run finished, but some episode ended in an error or has no row
 
 
 class UsageError(Exception):
@@ -130,8 +132,9 @@ def cmd_run(args: argparse.Namespace) -> int:
 
     from tqdm import tqdm
 
-    from .evaluate import RunConfig, SetupError, evaluate
+    from .evaluate import PlanStatus, RunConfig, SetupError, evaluate
     from .harness import Timing
+    from .results import ResultsFileError
     from .registry import UnknownPolicyError, policy_factory
     from .summary import aggregate, summary_table
 
@@ -156,7 +159,8 @@ def cmd_run(args: argparse.Namespace) -> int:
             env_kwargs=parse_key_values(args.env_kwargs, "--env-kwargs"),
             policy_kwargs=parse_key_values(args.policy_kwargs, "--policy-kwargs"),
             video_dir=args.video, rerun_dir=args.record_rerun,
-            record_episodes=args.record_episodes,
+            record_episodes=args.record_episodes, retry_errors=args.retry_errors,
+            replay_stale=args.replay_stale,
         )
     except SettingError as error:
         raise setting_error(error) from None
@@ -165,8 +169,15 @@ def cmd_run(args: argparse.Namespace) -> int:
     rewards: list[float] = []
     successes: list[int] = []
 
-    def on_plan(total: int, already_done: int) -> None:
-        bars.append(tqdm(total=total, initial=already_done, unit="ep",
+    def on_plan(status: PlanStatus) -> None:
+        if status.stale:
+            print(f"note: {status.stale} of the {status.total} planned episodes are in "
+                  f"{args.out} from another version ({status.stale_versions}); they count "
+                  "as done (--replay-stale plays them again)", file=sys.stderr)
+        if status.retried:
+            print(f"retrying {status.retried} episodes whose rows hold an error",
+                  file=sys.stderr)
+        bars.append(tqdm(total=status.total, initial=status.done, unit="ep",
                          desc=f"{config.policy} on {env_id}"))
 
     def on_row(row: dict) -> None:
@@ -178,13 +189,15 @@ def cmd_run(args: argparse.Namespace) -> int:
                         success=f"{sum(successes) / len(successes):.0%}")
 
     started = time.perf_counter()
+    previous = signal.signal(signal.SIGTERM, _interrupt)  # a kill stops as Ctrl-C does
     try:
         report = evaluate(config, on_row=on_row, on_plan=on_plan)
     except SettingError as error:
         raise setting_error(error) from None
-    except (SetupError, ValueError) as error:  # ValueError: e.g. a foreign results file
+    except (SetupError, ResultsFileError, ValueError) as error:  # e.g. a foreign CSV
         raise UsageError(str(error)) from None
     finally:
+        signal.signal(signal.SIGTERM, previous)
         for bar in bars:
             bar.close()
     elapsed = time.perf_counter() - started
@@ -202,7 +215,21 @@ def cmd_run(args: argparse.Namespace) -> int:
         print("interrupted: every finished episode is saved; run again to resume",
               file=sys.stderr)
         return 130
-    return 0
+    problems = []
+    if report.errors:
+        first = report.errors[0]
+        problems.append(f"{len(report.errors)} of {len(rows)} episodes ended in an error "
+                        f"(the first, seed {first['seed']}: {first['error'][:300]}); "
+                        "--retry-errors plays them again")
+    if report.missing:
+        problems.append(f"{report.missing} planned episodes have no row")
+    for problem in problems:
+        print(f"reactvla-bench: {problem}", file=sys.stderr)
+    return EXIT_INCOMPLETE if problems else 0
+
+
+def _interrupt(signum, frame):
+    raise KeyboardInterrupt
 
 
 def cmd_leaderboard(args: argparse.Namespace) -> int:
@@ -213,8 +240,8 @@ def cmd_leaderboard(args: argparse.Namespace) -> int:
             raise UsageError(f"result file {path!r} does not exist")
     try:
         aggregates = leaderboard.load(args.results)
-    except (KeyError, ValueError) as error:
-        raise UsageError(f"cannot read results: {error!r} is missing or malformed") from None
+    except ValueError as error:  # results.ResultsFileError: one line naming the file
+        raise UsageError(str(error)) from None
     if not aggregates:
         raise UsageError("the result files hold no episodes")
     if args.plot:
@@ -421,6 +448,12 @@ def build_parser() -> argparse.ArgumentParser:
                      help="write a rerun .rrd per episode")
     run.add_argument("--record-episodes", type=int, default=None, metavar="K",
                      help="record only the first K episodes")
+    run.add_argument("--retry-errors", action="store_true",
+                     help="play again the episodes whose rows hold an error (the new row "
+                          "supersedes the old one; the file stays append-only)")
+    run.add_argument("--replay-stale", action="store_true",
+                     help="play again the episodes written by another package version, git "
+                          "commit or MuJoCo version")
     run.add_argument("--env-kwargs", nargs="*", metavar="KEY=VALUE", help="gym.make arguments")
     run.add_argument("--policy-kwargs", nargs="*", metavar="KEY=VALUE",
                      help="policy overrides")

@@ -33,6 +33,8 @@ class RunConfig:
     video_dir: str | None = None
     record_episodes: int | None = None  # record video/rerun of the first K episodes; None: all
     rerun_dir: str | None = None
+    retry_errors: bool = False  # play again the episodes whose newest row holds an error
+    replay_stale: bool = False  # play again the episodes written by another version
 
     def __post_init__(self):
         for name in ("episodes", "workers", "max_steps"):
@@ -40,6 +42,8 @@ class RunConfig:
             if value is not None and (not isinstance(value, int) or isinstance(value, bool)
                                       or value < 1):
                 raise SettingError(name, f"must be a whole number of at least 1, got {value!r}")
+        if self.seed is not None and (not isinstance(self.seed, int) or self.seed < 0):
+            raise SettingError("seed", f"must be a whole number >= 0, got {self.seed!r}")
         if self.record_episodes is not None and self.record_episodes < 0:
             raise SettingError("record_episodes", f"must be >= 0, got {self.record_episodes}")
         if self.task_ids is not None:

@@ -16,17 +16,33 @@ from typing import Any
 from .config import RunConfig
 from .errors import SettingError, SetupError
 from .plan import Plan, plan_run
-from .results import ResultsFile, resume_key
+from .results import ResultsFile, latest_rows, provenance, resume_key
 from .workers import play
 
-__all__ = ["RunConfig", "RunReport", "SettingError", "SetupError", "evaluate"]
+__all__ = ["PlanStatus", "RunConfig", "RunReport", "SettingError", "SetupError", "evaluate"]
+
+
+# Provenance that makes a row of another version "stale": counted as done, but said so.
+VERSION_COLUMNS = ("package_version", "git_commit", "mujoco_version")
+
+
+@dataclass(frozen=True)
+class PlanStatus:
+    """What ``evaluate`` found before playing: told to ``on_plan``."""
+
+    total: int  # planned episodes
+    done: int  # of them, already in the file (and not to be played again)
+    stale: int  # of the done ones, written by another version
+    stale_versions: str  # e.g. "git_commit 4d89bbd, mujoco_version 3.10.0"
+    retried: int  # error rows played again (retry_errors)
 
 
 @dataclass
 class RunReport:
     plan: Plan
-    rows: list[dict[str, str]]  # every row of this run's episodes in the file, in plan order
+    rows: list[dict[str, str]]  # the newest row of each planned episode, in plan order
     played: int  # episodes played by this call (the rest were already in the file)
+    status: PlanStatus | None = None
     interrupted: bool = False
 
     @property
@@ -34,24 +50,57 @@ class RunReport:
         """The number of tasks the plan covers (1 for an env of one task)."""
         return len({episode.task_id for episode in self.plan.episodes})
 
+    @property
+    def missing(self) -> int:
+        """Planned episodes with no row (an interrupted run, a failed write)."""
+        return len(self.plan.episodes) - len(self.rows)
+
+    @property
+    def errors(self) -> list[dict[str, str]]:
+        """The rows whose episode ended in an error."""
+        return [row for row in self.rows if row.get("error")]
+
+
+def _stale(row: dict[str, str], current: dict[str, str]) -> list[str]:
+    return [f"{column} {row[column]}" for column in VERSION_COLUMNS
+            if row.get(column) and current.get(column) and row[column] != current[column]]
+
 
 def evaluate(config: RunConfig, on_row: Callable[[dict[str, Any]], None] | None = None,
-             on_plan: Callable[[int, int], None] | None = None) -> RunReport:
+             on_plan: Callable[[PlanStatus], None] | None = None) -> RunReport:
     """Play every planned episode of ``config`` not yet in ``config.out``, appending a row
     each.
 
-    ``on_plan(total, already_done)`` is called once env and policy are built, with the
-    planned episodes and those already in the file; ``on_row`` gets each new row as it is
-    saved.
+    An episode counts as done when the file holds a row for it; the newest row wins.
+    ``retry_errors`` plays again those whose newest row holds an error, ``replay_stale``
+    those written by another package version, commit or MuJoCo. ``on_plan`` is told what
+    was found once env and policy are built; ``on_row`` gets each new row as it is saved.
     """
     plan = plan_run(config)
     results = ResultsFile(config.out)
-    done = results.finished_keys()
-    pending = [episode for episode in plan.episodes if episode.key not in done]
+    newest = {resume_key(row): row for row in latest_rows(results.rows())}
+    current = provenance(config.device)
+    pending, stale_notes, stale, retried = [], set(), 0, 0
+    for episode in plan.episodes:
+        row = newest.get(episode.key)
+        if row is None:
+            pending.append(episode)
+        elif config.retry_errors and row.get("error"):
+            pending.append(episode)
+            retried += 1
+        elif notes := _stale(row, current):
+            if config.replay_stale:
+                pending.append(episode)
+            else:
+                stale += 1
+                stale_notes.update(notes)
+    status = PlanStatus(total=len(plan.episodes), done=len(plan.episodes) - len(pending),
+                        stale=stale, stale_versions=", ".join(sorted(stale_notes)),
+                        retried=retried)
 
     def ready() -> None:
         if on_plan is not None:
-            on_plan(len(plan.episodes), len(plan.episodes) - len(pending))
+            on_plan(status)
 
     played, interrupted = 0, False
     try:
@@ -63,6 +112,7 @@ def evaluate(config: RunConfig, on_row: Callable[[dict[str, Any]], None] | None 
     except KeyboardInterrupt:
         interrupted = True
     order = {episode.key: position for position, episode in enumerate(plan.episodes)}
-    rows = [row for row in results.rows() if resume_key(row) in order]
+    rows = [row for row in latest_rows(results.rows()) if resume_key(row) in order]
     rows.sort(key=lambda row: order[resume_key(row)])
-    return RunReport(plan=plan, rows=rows, played=played, interrupted=interrupted)
+    return RunReport(plan=plan, rows=rows, played=played, status=status,
+                     interrupted=interrupted)

@@ -26,6 +26,8 @@ from .errors import SettingError
 from .policies.base import PolicyTraits, TaskSpec, traits_of
 
 TIMING_MODES = ("sync", "simulated")
+# Steps after which an episode whose env sets no step limit of its own is stopped.
+DEFAULT_STEP_CAP = 100_000
 
 
 @dataclass(frozen=True)
@@ -118,12 +120,13 @@ HoldAction = Callable[[Any, "np.ndarray | None"], np.ndarray]  # (env, last acti
 
 def run_episode(env: Any, policy: Any, env_id: str, seed: int, timing: Timing,
                 recorder: Recorder | None = None, reset_options: dict | None = None, *,
-                hold: HoldAction | None = None,
-                traits: PolicyTraits | None = None) -> EpisodeOutcome:
+                hold: HoldAction | None = None, traits: PolicyTraits | None = None,
+                step_cap: int | None = None) -> EpisodeOutcome:
     """Roll ``policy`` out for one episode of ``env`` from ``reset(seed=seed,
     options=reset_options)``. ``hold`` is what the robot is sent at a step with no new
     command (default: the hold action of ``env_id``'s suite); ``traits`` the policy's
-    (default: read from it now).
+    (default: read from it now). An env that has not ended the episode after ``step_cap``
+    steps (default ``DEFAULT_STEP_CAP``) is stopped there, with an error.
 
     Never raises for a policy's misbehaviour: the episode ends and ``error`` says why.
     """
@@ -136,7 +139,14 @@ def run_episode(env: Any, policy: Any, env_id: str, seed: int, timing: Timing,
     outcome = EpisodeOutcome()
     start = time.perf_counter()
     raw = env.unwrapped
-    obs, info = env.reset(seed=seed, options=reset_options)
+    try:
+        obs, info = env.reset(seed=seed, options=reset_options)
+    except Exception as error:  # noqa: BLE001 - an env that cannot start is a row too
+        outcome.error = f"env.reset raised {type(error).__name__}: {error}"
+        if recorder is not None:
+            recorder.close()
+        outcome.wall_s = time.perf_counter() - start
+        return outcome
     task = TaskSpec(
         env_id=env_id,
         instruction=info.get("instruction", getattr(raw, "instruction", "")),
@@ -148,6 +158,7 @@ def run_episode(env: Any, policy: Any, env_id: str, seed: int, timing: Timing,
     if recorder is not None:
         recorder.on_reset(obs, info)
     period = 1.0 / task.control_hz if task.control_hz else 0.0
+    cap = step_cap or DEFAULT_STEP_CAP
     shape = env.action_space.shape
     simulated = timing.mode == "simulated" and period > 0.0
     continue_chunk = simulated and timing.continue_chunk
@@ -236,6 +247,10 @@ def run_episode(env: Any, policy: Any, env_id: str, seed: int, timing: Timing,
                 recorder.on_step(steps, obs, action, reward, info)
             last_action = action
             done = terminated or truncated
+            if not done and steps >= cap:
+                outcome.error = (f"the env did not end the episode within {cap} steps "
+                                 "(give it a step limit: max_steps)")
+                break
             if observe is not None and not done:
                 show(obs)
         outcome.success_at_end = bool(steps and info.get("is_success"))

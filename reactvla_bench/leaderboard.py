@@ -21,7 +21,7 @@ from dataclasses import dataclass
 from pathlib import Path
 
 from .registry import layouts
-from .results import read_rows
+from .results import latest_rows, read_rows
 from .suites import Layout
 from .summary import Aggregate, aggregate
 
@@ -222,10 +222,11 @@ def render(tables: Sequence[Table], fmt: str) -> str:
 
 
 def load(paths: Sequence[str | Path]) -> list[Aggregate]:
+    """The aggregates of the result files' rows, the newest row of each episode."""
     rows = []
     for path in paths:
         rows.extend(read_rows(path))
-    return aggregate(rows)
+    return aggregate(latest_rows(rows))
 
 
 # ---------------------------------------------------------------------------------- plot

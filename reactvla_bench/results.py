@@ -117,54 +117,114 @@ def format_value(value: Any) -> str:
     return str(value)
 
 
+class ResultsFileError(ValueError):
+    """A results file that cannot be read or written: one line naming the file and why."""
+
+
+# Columns that hold numbers wherever they are not empty; a row with anything else there is
+# damaged (read_rows names it).
+NUMERIC = {"episode", "seed", "cumulative_reward", "max_reward", "success", "steps",
+           "steps_to_success", "inference_calls", "latency_ms_mean", "latency_ms_p50",
+           "latency_ms_p95", "latency_ms_p99", "env_step_ms_mean", "wall_s", "latency_ms_fixed",
+           "steps_during_inference", "amortized_latency_ms", "warmup_calls", "policy_params",
+           "max_steps", "task_id", "init_state_id", "success_at_end", "server_ms_mean",
+           "transport_ms_mean"}
+REQUIRED = ("env_id", "policy", "seed", "cumulative_reward", "success", "steps")
+
+
+def _os_problem(error: OSError) -> str:
+    return error.strerror or type(error).__name__
+
+
+def complete_prefix(data: bytes) -> int:
+    """The length of the longest prefix of ``data`` that ends a CSV record: a newline
+    outside quotes. A writer killed mid-row leaves a partial record after it, perhaps cut
+    inside a quoted field that holds newlines of its own (a multi-line error)."""
+    end = len(data)
+    while end > 0:
+        cut = data.rfind(b"\n", 0, end)
+        if cut < 0:
+            return 0
+        if data.count(b'"', 0, cut) % 2 == 0:  # the newline is outside quotes
+            return cut + 1
+        end = cut
+    return 0
+
+
 class ResultsFile:
-    """Append-only CSV of episode rows with the ``COLUMNS`` header."""
+    """Append-only CSV of episode rows with the ``COLUMNS`` header.
+
+    Opening reads only: a finished file on read-only storage can be resumed (there is
+    nothing to play) and summarised. The first ``append`` takes the file's lock, drops a
+    partial last record a killed writer left, writes the header of a new file and upgrades
+    a file of an older version (through a temporary file and ``os.replace``, so a full disk
+    loses nothing). A row that cannot be written whole is cut off again, and the error is
+    one line.
+    """
 
     def __init__(self, path: str | Path):
         self.path = Path(path)
-        self.path.parent.mkdir(parents=True, exist_ok=True)
-        self._repair()
+        if self.path.is_dir():
+            raise ResultsFileError(f"{self.path} is a folder, not a results file")
+        self._prepared = False
+        self._rows = read_rows(self.path) if self.path.exists() else []
 
-    def _repair(self) -> None:
-        """Drop a partial last line left by a killed writer; write the header if new."""
-        with self._locked("a+b") as handle:
-            handle.seek(0, os.SEEK_END)
-            size = handle.tell()
-            if size == 0:
-                handle.write(self._line(COLUMNS).encode())
-            else:
-                handle.seek(0)
-                data = handle.read()
-                header = data.split(b"\n", 1)[0] + b"\n"
-                if not data.endswith(b"\n"):
-                    data = data[: data.rfind(b"\n") + 1]
-                    handle.truncate(len(data))
-                if header.decode(errors="replace") != self._line(COLUMNS):
-                    self._upgrade(handle, data)
-            handle.flush()
-            os.fsync(handle.fileno())
+    def rows(self) -> list[dict[str, str]]:
+        """The file's rows as they were when opened, with those appended since."""
+        return list(self._rows)
 
-    def _upgrade(self, handle, data: bytes) -> None:
-        """Rewrite a file of an older version (its columns a subset of ours) with this
-        version's header, the new columns empty; anything else is refused."""
-        reader = csv.reader(io.StringIO(data.decode()))
-        old = next(reader)
-        if not set(old) <= set(COLUMNS) or "env_id" not in old:
-            raise ValueError(f"{self.path} is not a reactvla-bench result file (its header "
-                             "has columns this version does not know)")
-        lines = [self._line(COLUMNS)]
-        for values in reader:
-            if len(values) == len(old):
-                row = dict(zip(old, values, strict=True))
-                lines.append(self._line(row.get(column, "") for column in COLUMNS))
-        handle.seek(0)
-        handle.truncate()
-        handle.write("".join(lines).encode())
+    def finished_keys(self) -> set[tuple[str, ...]]:
+        return {resume_key(row) for row in self._rows}
 
-    def _locked(self, mode: str):
-        handle = open(self.path, mode)
+    # -------------------------------------------------------------------------- writing
+
+    def _open_locked(self):
+        try:
+            self.path.parent.mkdir(parents=True, exist_ok=True)
+            handle = open(self.path, "a+b")
+        except OSError as error:
+            raise ResultsFileError(f"cannot write {self.path}: {_os_problem(error)}") from None
         fcntl.flock(handle.fileno(), fcntl.LOCK_EX)
         return handle  # the lock goes with the file when it is closed
+
+    def _prepare(self, handle) -> None:
+        """Under the lock: repair the tail, write the header, or upgrade the file."""
+        handle.seek(0)
+        data = handle.read()
+        header = self._line(COLUMNS).encode()
+        if len(data) < len(header) and header.startswith(data):
+            # new, or a header cut short: no row can be lost, write it whole
+            handle.truncate(0)
+            handle.write(header)
+        else:
+            keep = complete_prefix(data)
+            if keep < len(data):
+                handle.truncate(keep)
+                data = data[:keep]
+            if not data.startswith(header):
+                self._upgrade(data)
+                return
+        handle.flush()
+        os.fsync(handle.fileno())
+
+    def _upgrade(self, data: bytes) -> None:
+        """Rewrite a file of an older version (its columns a subset of ours) with this
+        version's header, the new columns empty, into a temporary file that then replaces
+        it; anything else is refused."""
+        old, rows = _parse(self.path, data)
+        lines = [self._line(COLUMNS)]
+        lines += [self._line(row.get(column, "") for column in COLUMNS) for row in rows]
+        temporary = self.path.with_name(f".{self.path.name}.upgrade-{os.getpid()}")
+        try:
+            with open(temporary, "wb") as out:
+                out.write("".join(lines).encode())
+                out.flush()
+                os.fsync(out.fileno())
+            os.replace(temporary, self.path)
+        except OSError as error:
+            temporary.unlink(missing_ok=True)
+            raise ResultsFileError(f"cannot upgrade {self.path} to this version's columns: "
+                                   f"{_os_problem(error)} (the file is unchanged)") from None
 
     @staticmethod
     def _line(values: Iterable[str]) -> str:
@@ -174,21 +234,97 @@ class ResultsFile:
 
     def append(self, row: Mapping[str, Any]) -> None:
         """Write one episode row and make it durable before returning."""
-        line = self._line(format_value(row.get(column)) for column in COLUMNS)
-        with self._locked("ab") as handle:
-            handle.write(line.encode())
-            handle.flush()
-            os.fsync(handle.fileno())
+        values = {column: format_value(row.get(column)) for column in COLUMNS}
+        line = self._line(values[column] for column in COLUMNS).encode()
+        handle = self._open_locked()
+        try:
+            if not self._prepared:
+                self._prepare(handle)
+                if os.fstat(handle.fileno()).st_ino != os.stat(self.path).st_ino:
+                    handle.close()  # upgraded: the path names a new file now
+                    handle = self._open_locked()
+                self._prepared = True
+            handle.seek(0, os.SEEK_END)
+            size = handle.tell()
+            try:
+                handle.write(line)
+                handle.flush()
+                os.fsync(handle.fileno())
+            except OSError as error:  # a full disk: leave no partial row behind
+                try:
+                    handle.truncate(size)
+                    os.fsync(handle.fileno())
+                except OSError:
+                    pass
+                raise ResultsFileError(f"cannot write {self.path}: {_os_problem(error)}; "
+                                       "every row written before is kept") from None
+        finally:
+            handle.close()
+        self._rows.append(values)
 
-    def rows(self) -> list[dict[str, str]]:
-        return read_rows(self.path)
 
-    def finished_keys(self) -> set[tuple[str, ...]]:
-        return {resume_key(row) for row in self.rows()}
+def _parse(path: Path, data: bytes) -> tuple[list[str], list[dict[str, str]]]:
+    """The header and the complete, well-formed rows of a results file's bytes."""
+    complete = data[:complete_prefix(data)]
+    if not complete and ResultsFile._line(COLUMNS).encode().startswith(data):
+        return list(COLUMNS), []  # new, or a header cut short by a killed writer: no rows
+    try:
+        text = complete.decode("utf-8")
+    except UnicodeDecodeError as error:
+        raise ResultsFileError(f"{path} is not UTF-8 text (byte {error.start} is "
+                               f"{data[error.start:error.start + 1]!r})") from None
+    reader = csv.reader(io.StringIO(text, newline=""))
+    try:
+        header = next(reader)
+    except StopIteration:
+        raise ResultsFileError(f"{path} has no complete header line") from None
+    except csv.Error as error:
+        raise ResultsFileError(f"{path}: its header is not CSV ({error})") from None
+    if not set(header) <= set(COLUMNS) or "env_id" not in header:
+        unknown = sorted(set(header) - set(COLUMNS))[:3]
+        raise ResultsFileError(f"{path} is not a reactvla-bench result file (its header has "
+                               f"columns this version does not know: {unknown})")
+    missing = [column for column in REQUIRED if column not in header]
+    if missing:
+        raise ResultsFileError(f"{path} lacks the required columns {missing}")
+    rows = []
+    try:
+        for values in reader:
+            if len(values) == len(header):
+                row = dict(zip(header, values, strict=True))
+                for column in NUMERIC & row.keys():
+                    value = row[column]
+                    if value:
+                        try:
+                            float(value)
+                        except ValueError:
+                            raise ResultsFileError(
+                                f"{path}, line {reader.line_num}: {column} is {value[:40]!r}, "
+                                "not a number") from None
+                rows.append({column: row.get(column, "") for column in COLUMNS})
+    except csv.Error as error:
+        raise ResultsFileError(f"{path}, line {reader.line_num}: not CSV ({error})") from None
+    return header, rows
 
 
 def read_rows(path: str | Path) -> list[dict[str, str]]:
-    """Every complete row of a result CSV, as strings keyed by column."""
-    with open(path, newline="") as handle:
-        reader = csv.DictReader(handle)
-        return [row for row in reader if None not in row.values() and None not in row]
+    """Every complete row of a result CSV, as strings keyed by column (the columns this
+    version added to an older file are empty); ResultsFileError, one line, for a file that
+    cannot be read or is not one."""
+    path = Path(path)
+    try:
+        data = path.read_bytes()
+    except OSError as error:
+        raise ResultsFileError(f"cannot read {path}: {_os_problem(error)}") from None
+    return _parse(path, data)[1]
+
+
+def latest_rows(rows: Iterable[Mapping[str, str]]) -> list[Mapping[str, str]]:
+    """One row per resume key, the newest (last written): a replayed episode supersedes
+    its older row, and the duplicates of two runs that wrote the same episodes count once."""
+    latest: dict[tuple[str, ...], Mapping[str, str]] = {}
+    for row in rows:
+        key = resume_key(row)
+        latest.pop(key, None)  # keep the order of the newest rows
+        latest[key] = row
+    return list(latest.values())

@@ -172,11 +172,28 @@ class Suite:
         return self.default_episodes if settings.episodes is None else settings.episodes
 
     def step_limit(self, settings: PlanSettings) -> int | None:
-        """The episodes' step limit: ``max_steps``, else the env's registered one."""
+        """The episodes' step limit: ``max_steps``, else one given in ``env_kwargs``, else
+        the env's registered one (None: the env has none)."""
         if settings.max_steps is not None:
             return settings.max_steps
-        spec = gym.spec(settings.env_id)
-        return spec.max_episode_steps
+        given = self._given_step_limit(settings)
+        if given is not None:
+            return given
+        try:
+            return gym.spec(settings.env_id).max_episode_steps
+        except gym.error.Error:
+            return None
+
+    def _given_step_limit(self, settings: PlanSettings) -> int | None:
+        """A step limit in ``env_kwargs`` (under this suite's names for it), checked."""
+        for name in self.step_limit_kwargs(1):
+            if name in settings.env_kwargs:
+                value = settings.env_kwargs[name]
+                if not isinstance(value, int) or isinstance(value, bool) or value < 1:
+                    raise SettingError("env_kwargs", f"{name} must be a whole number >= 1, "
+                                                     f"got {value!r}")
+                return value
+        return None
 
     def step_limit_kwargs(self, max_steps: int) -> dict[str, Any]:
         """The gym.make arguments that set a step limit the user chose."""

@@ -7,10 +7,14 @@ episode's result never depends on which worker played it.
 
 from __future__ import annotations
 
+import ctypes
 import multiprocessing as mp
 import os
 import queue as queue_module
 import signal
+import sys
+import threading
+import time
 from collections.abc import Callable, Iterator
 from typing import Any
 
@@ -20,9 +24,34 @@ from .harness import EpisodeOutcome
 from .plan import Plan, make_row
 from .suites import Episode
 
+PR_SET_PDEATHSIG = 1  # linux/prctl.h
 
-def _worker(plan: Plan, tasks: mp.Queue, results: mp.Queue, worker_id: int) -> None:
+
+def _die_with_parent(parent: int) -> None:
+    """End this worker when the parent process dies, however it dies (SIGKILL included):
+    the kernel's parent-death signal on Linux, and a watchdog thread everywhere."""
+    if sys.platform.startswith("linux"):
+        try:
+            libc = ctypes.CDLL(None, use_errno=True)
+            libc.prctl(PR_SET_PDEATHSIG, signal.SIGKILL)
+        except (OSError, AttributeError):
+            pass
+
+    def watch() -> None:
+        while os.getppid() == parent:
+            time.sleep(1.0)
+        os._exit(1)
+
+    if os.getppid() != parent:  # it died before the signal was asked for
+        os._exit(1)
+    threading.Thread(target=watch, daemon=True, name="parent-watchdog").start()
+
+
+def _worker(plan: Plan, tasks: mp.Queue, results: mp.Queue, worker_id: int,
+            parent: int) -> None:
+    _die_with_parent(parent)
     signal.signal(signal.SIGINT, signal.SIG_IGN)  # the parent handles Ctrl-C
+    signal.signal(signal.SIGTERM, signal.SIG_DFL)
     # Share the cores: W workers each running a multi-threaded policy on every core would
     # oversubscribe the machine and slow all of them. Read when the policy imports torch.
     os.environ.setdefault("OMP_NUM_THREADS", str(max(1, (os.cpu_count() or 1)
@@ -36,7 +65,12 @@ def _worker(plan: Plan, tasks: mp.Queue, results: mp.Queue, worker_id: int) -> N
     try:
         while (episode := tasks.get()) is not None:
             results.put(("start", worker_id, episode))
-            results.put(("row", worker_id, player.play(episode)))
+            try:
+                row = player.play(episode)
+            except Exception as error:  # noqa: BLE001 - a harness fault: this episode only
+                row = crash_row(plan, episode, f"the worker failed: {type(error).__name__}: "
+                                               f"{error}")
+            results.put(("row", worker_id, row))
     finally:
         player.close()
         results.put(("exit", worker_id, None))
@@ -56,8 +90,8 @@ def _play_in_workers(plan: Plan, episodes: list[Episode],
     count = min(plan.config.workers, len(episodes))
     for _ in range(count):
         tasks.put(None)
-    processes = [context.Process(target=_worker, args=(plan, tasks, results, i), daemon=True)
-                 for i in range(count)]
+    processes = [context.Process(target=_worker, args=(plan, tasks, results, i, os.getpid()),
+                                 daemon=True) for i in range(count)]
     for process in processes:
         process.start()
     in_flight: dict[int, Episode] = {}
@@ -89,6 +123,9 @@ def _play_in_workers(plan: Plan, episodes: list[Episode],
                 yield payload
             elif kind == "exit":
                 alive.discard(worker)
+                if worker in in_flight:  # it left with an episode unfinished
+                    yield crash_row(plan, in_flight.pop(worker), "the worker exited while "
+                                                                 "playing this episode")
     finally:
         for process in processes:
             # A worker that said goodbye is still flushing its queue and exiting: killing it
@@ -116,7 +153,12 @@ def play(plan: Plan, episodes: list[Episode],
         on_ready()
         try:
             for episode in episodes:
-                yield player.play(episode)
+                try:
+                    row = player.play(episode)
+                except Exception as error:  # noqa: BLE001 - a harness fault: this episode
+                    row = crash_row(plan, episode, f"the harness failed: "
+                                                   f"{type(error).__name__}: {error}")
+                yield row
         finally:
             player.close()
     else:

@@ -107,10 +107,14 @@ def test_a_distribution_that_never_asks_gets_no_config(tmp_path, monkeypatch):
     monkeypatch.setenv("HOME", str(tmp_path / "home"))
     for name in [n for n in sys.modules if n == "libero" or n.startswith("libero.")]:
         monkeypatch.delitem(sys.modules, name)
-    assert loader.ensure_config() is None
-    folder = tmp_path / "home" / ".cache" / "reactvla-bench" / "libero"
-    assert os.environ["LIBERO_CONFIG_PATH"] == str(folder)
-    assert not (folder / "config.yaml").exists()  # nothing overrides its own paths
+    try:
+        assert loader.ensure_config() is None
+        folder = tmp_path / "home" / ".cache" / "reactvla-bench" / "libero"
+        assert os.environ["LIBERO_CONFIG_PATH"] == str(folder)
+        assert not (folder / "config.yaml").exists()  # nothing overrides its own paths
+    finally:  # the fake must not stay imported for the tests after this one
+        for name in [n for n in sys.modules if n == "libero" or n.startswith("libero.")]:
+            del sys.modules[name]
 
 
 def test_a_missing_libero_names_the_extra(monkeypatch):

@@ -78,6 +78,9 @@ class LiberoSuite(Suite):
     def step_limit(self, settings: PlanSettings) -> int:
         if settings.max_steps is not None:
             return settings.max_steps
+        given = self._given_step_limit(settings)
+        if given is not None:
+            return given
         return self.protocol(settings).max_steps[SUITES[settings.env_id]]
 
     def step_limit_kwargs(self, max_steps: int) -> dict[str, Any]:
