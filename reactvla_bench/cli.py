@@ -134,8 +134,8 @@ def cmd_run(args: argparse.Namespace) -> int:
 
     from .evaluate import PlanStatus, RunConfig, SetupError, evaluate
     from .harness import Timing
-    from .results import ResultsFileError
     from .registry import UnknownPolicyError, policy_factory
+    from .results import ResultsFileError
     from .summary import aggregate, summary_table
 
     env_id = check_env_id(args.env)
