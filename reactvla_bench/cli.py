@@ -288,12 +288,27 @@ def cmd_serve(args: argparse.Namespace) -> int:
     if limit < 1024:
         raise UsageError(f"--max-frame-mb must be at least 0.001, got {args.max_frame_mb}")
     kwargs = parse_key_values(args.policy_kwargs, "--policy-kwargs")
-    token = args.token or os.environ.get("REACTVLA_BENCH_TOKEN")
+    token = args.token
+    if args.token_file is not None:
+        if token is not None:
+            raise UsageError("give the token once: --token or --token-file")
+        try:
+            token = Path(args.token_file).read_text(encoding="utf-8").strip()
+        except (OSError, UnicodeDecodeError) as error:
+            raise UsageError(f"cannot read --token-file {args.token_file}: "
+                             f"{getattr(error, 'strerror', None) or error}") from None
+        if not token:
+            raise UsageError(f"--token-file {args.token_file} is empty")
+    token = token or os.environ.get("REACTVLA_BENCH_TOKEN") or None
     try:
         loopback = ipaddress.ip_address(args.host).is_loopback
     except ValueError:
         loopback = args.host == "localhost"
     if not loopback and not token:
+        if not args.allow_no_token:
+            raise UsageError(f"serving on {args.host} without a token would let anyone who "
+                             "can reach the port use the policy: give --token-file FILE (or "
+                             "$REACTVLA_BENCH_TOKEN), or --allow-no-token")
         print(f"reactvla-bench: warning: serving on {args.host} without a token: anyone who "
               "can reach this port can use the policy", file=sys.stderr)
     from .serving.server import PolicyServer
@@ -311,11 +326,17 @@ def cmd_serve(args: argparse.Namespace) -> int:
                          f"{error.strerror or error}") from None
     print(f"serving {args.policy} on {server.url} (max {args.max_clients} client(s); "
           "Ctrl-C stops)", flush=True)
+    previous = signal.signal(signal.SIGTERM, _interrupt)
     try:
         server.serve_forever()
     except KeyboardInterrupt:
         server.shutdown()
         print("server stopped", file=sys.stderr)
+    except RuntimeError as error:
+        print(f"reactvla-bench: error: {error}", file=sys.stderr)
+        return 1
+    finally:
+        signal.signal(signal.SIGTERM, previous)
     return 0
 
 
@@ -493,7 +514,12 @@ def build_parser() -> argparse.ArgumentParser:
                         help="address to listen on (default: loopback only)")
     server.add_argument("--port", type=int, default=8765, help="port (0: any free one)")
     server.add_argument("--token", default=None,
-                        help="shared secret clients must send (default: $REACTVLA_BENCH_TOKEN)")
+                        help="shared secret clients must send (visible in ps: prefer "
+                             "--token-file or $REACTVLA_BENCH_TOKEN)")
+    server.add_argument("--token-file", default=None, metavar="FILE",
+                        help="read the shared secret from FILE")
+    server.add_argument("--allow-no-token", action="store_true",
+                        help="serve a non-loopback address without a token")
     server.add_argument("--max-clients", type=int, default=1,
                         help="clients served at once, each with its own policy instance")
     server.add_argument("--max-frame-mb", type=float, default=None,

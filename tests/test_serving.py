@@ -12,6 +12,7 @@ import gymnasium as gym
 import msgpack
 import numpy as np
 import pytest
+from websockets.exceptions import ConnectionClosed
 from websockets.sync.client import connect
 
 from reactvla_bench.evaluate import RunConfig, SetupError, evaluate
@@ -155,10 +156,16 @@ def test_oversized_and_malformed_frames_get_error_replies_and_serving_goes_on():
         task = {"env_id": ENV, "instruction": "", "control_hz": 50.0, "seed": 0,
                 "observation_space": space_to_wire(env.observation_space),
                 "action_space": space_to_wire(env.action_space)}
+        # A frame over the limit is never read: websockets closes with 1009 (too big).
         with connect(server.url, compression=None) as connection:
             assert hello(connection)["policy"] == "hold"
-            for frame, problem in [(b"\0" * 100_000, "over the server's limit of 65536"),
-                                   (b"\xc1 not msgpack", "malformed frame"),
+            connection.send(b"\0" * 100_000)
+            with pytest.raises(ConnectionClosed) as closed:
+                connection.recv(timeout=10)
+            assert closed.value.rcvd.code == 1009
+        with connect(server.url, compression=None) as connection:
+            assert hello(connection)["policy"] == "hold"
+            for frame, problem in [(b"\xc1 not msgpack", "malformed frame"),
                                    ("a text frame", "text frame"),
                                    (encode({"type": "dance"}), "unknown frame type"),
                                    (encode({"type": "infer"}), "needs the field 'obs'"),

@@ -15,7 +15,9 @@ GPU work (openpi #983 measured before the device had finished).
 
 from __future__ import annotations
 
+import errno
 import hmac
+import socket
 import sys
 import threading
 import time
@@ -38,7 +40,70 @@ from .wire import (
 )
 
 HELLO_TIMEOUT_S = 10.0
-HARD_LIMIT_FACTOR = 4  # frames over this many times the limit are not even read
+# Before a client has said hello (and shown the token), its frames may be this large at
+# most, and at most this many such clients are held at once: an unauthenticated client
+# cannot make the server read, decode or keep much.
+HELLO_MAX_BYTES = 64 * 1024
+MAX_UNGREETED = 16
+# accept() errors that pass (out of file descriptors or buffers): logged, then retried.
+TRANSIENT_ACCEPT_ERRORS = {errno.EMFILE, errno.ENFILE, errno.ENOBUFS, errno.ENOMEM}
+
+
+class RetryingSocket(socket.socket):
+    """A listening socket whose ``accept`` outlasts a transient shortage (EMFILE, ENFILE,
+    ENOBUFS, ENOMEM): it logs once per shortage and retries, where websockets' own loop
+    would end ``serve_forever`` silently."""
+
+    log: Callable[[str], None] = staticmethod(lambda line: None)
+
+    def accept(self):
+        failing = False
+        while True:
+            try:
+                connection = super().accept()
+            except OSError as error:
+                if error.errno not in TRANSIENT_ACCEPT_ERRORS:
+                    raise
+                if not failing:
+                    self.log(f"accept failed ({error.strerror}); retrying")
+                    failing = True
+                time.sleep(0.1)
+                continue
+            if failing:
+                self.log("accepting connections again")
+            return connection
+
+
+def listening_socket(host: str, port: int, log: Callable[[str], None]) -> RetryingSocket:
+    family = socket.AF_INET6 if ":" in host else socket.AF_INET
+    sock = RetryingSocket(family, socket.SOCK_STREAM)
+    sock.log = log
+    sock.setsockopt(socket.SOL_SOCKET, socket.SO_REUSEADDR, 1)
+    try:
+        sock.bind((host, port))
+        sock.listen(128)
+    except OSError:
+        sock.close()
+        raise
+    return sock
+
+
+def raise_frame_limit(connection: ServerConnection, limit: int) -> None:
+    """Let the connection's next frames be up to ``limit`` bytes (websockets reads its
+    limit anew for each frame: ``max_message_size`` from 14 on, ``max_size`` before)."""
+    protocol = connection.protocol
+    if hasattr(protocol, "max_message_size"):
+        protocol.max_message_size = limit
+    else:
+        protocol.max_size = limit
+
+
+def same_token(given: Any, expected: str) -> bool:
+    """A constant-time comparison of UTF-8 bytes (any text, any type sent)."""
+    if not isinstance(given, str):
+        return False
+    return hmac.compare_digest(given.encode("utf-8", "surrogatepass"),
+                               expected.encode("utf-8", "surrogatepass"))
 
 
 def policy_info(policy: Any, name: str) -> dict[str, Any]:
@@ -84,9 +149,12 @@ class PolicyServer:
         self._built = 1
         self._lock = threading.Lock()
         self.info = policy_info(self._free[0], name)
+        self._ungreeted = threading.BoundedSemaphore(MAX_UNGREETED)
+        self._stopping = False
         # Keep-alive pings (websockets' defaults): a client that stops answering is dropped.
-        self._server = serve(self._handle, host, port, compression=None,
-                             max_size=HARD_LIMIT_FACTOR * max_frame_bytes,
+        # Frames are limited to the hello's size until the client has said hello.
+        self._server = serve(self._handle, sock=listening_socket(host, port, self.log),
+                             compression=None, max_size=min(HELLO_MAX_BYTES, max_frame_bytes),
                              ping_interval=ping_interval_s, ping_timeout=ping_timeout_s)
         self.host, self.port = self._server.socket.getsockname()[:2]
 
@@ -95,9 +163,13 @@ class PolicyServer:
         return f"ws://{self.host}:{self.port}"
 
     def serve_forever(self) -> None:
+        """Serve until ``shutdown``; RuntimeError if the listening socket fails first."""
         self._server.serve_forever()
+        if not self._stopping:
+            raise RuntimeError("the listening socket failed; the server stopped")
 
     def shutdown(self) -> None:
+        self._stopping = True
         self._server.shutdown()
 
     # ------------------------------------------------------------------- policy instances
@@ -124,12 +196,22 @@ class PolicyServer:
 
     def _handle(self, connection: ServerConnection) -> None:
         peer = connection.remote_address
+        if not self._ungreeted.acquire(blocking=False):
+            connection.close(1013, "too many connections waiting to say hello")
+            return
         try:
             hello = self._hello(connection)
         except (ConnectionClosed, TimeoutError):
             return
+        except Exception as error:  # noqa: BLE001 - never a dropped connection
+            self._reply_error(connection, f"bad hello: {type(error).__name__}: {error}")
+            connection.close()
+            return
+        finally:
+            self._ungreeted.release()
         if hello is None:
             return
+        raise_frame_limit(connection, self.max_frame_bytes)  # greeted: the full limit
         try:
             policy = self._acquire()
         except Exception as error:  # noqa: BLE001 - reported to the client
@@ -167,8 +249,7 @@ class PolicyServer:
         elif message.get("protocol") != PROTOCOL_VERSION:
             problem = (f"protocol version {message.get('protocol')!r} is not the server's "
                        f"{PROTOCOL_VERSION} (reactvla-bench {__version__})")
-        elif self.token is not None and not hmac.compare_digest(
-                str(message.get("token") or ""), self.token):
+        elif self.token is not None and not same_token(message.get("token"), self.token):
             problem = "wrong or missing token"
         else:
             return message
@@ -189,13 +270,22 @@ class PolicyServer:
                 reply = self._answer(policy, traits, message)
             except WireError as error:
                 reply = {"type": "error", "message": f"malformed frame: {error}"}
+            except Exception as error:  # noqa: BLE001 - a bad frame, answered
+                reply = {"type": "error", "message": f"cannot answer the frame: "
+                                                    f"{type(error).__name__}: {error}"}
             if reply is None:  # the client said goodbye
                 connection.close()
                 return
             try:
-                connection.send(encode(reply))
+                data = encode(reply)
             except WireError as error:
                 self._reply_error(connection, f"policy output cannot be sent: {error}")
+                continue
+            if len(data) > self.max_frame_bytes:  # the server, not the client, sizes replies
+                self._reply_error(connection, f"the reply of {len(data)} bytes is over the "
+                                              f"server's limit of {self.max_frame_bytes}")
+                continue
+            connection.send(data)
 
     def _answer(self, policy: Any, traits: PolicyTraits,
                 message: dict[str, Any]) -> dict[str, Any] | None:
@@ -210,8 +300,9 @@ class PolicyServer:
         if kind == "reset":
             try:
                 task = task_from_wire(message["task"])
-            except (KeyError, TypeError, ValueError) as error:
-                return {"type": "error", "message": f"malformed task: {error!r}"}
+            except Exception as error:  # noqa: BLE001 - whatever the client sent
+                return {"type": "error", "message": f"malformed task: "
+                                                    f"{type(error).__name__}: {error}"}
         if kind == "check":  # the env's spaces, before any episode (check_spaces)
             check = traits.check_spaces
             if check is None:
@@ -220,10 +311,11 @@ class PolicyServer:
                 spaces = message["spaces"]
                 check(space_from_wire(spaces["observation_space"]),
                       space_from_wire(spaces["action_space"]), str(spaces["env_id"]))
+            except (WireError, KeyError, TypeError, AttributeError) as error:
+                return {"type": "error", "message": f"malformed spaces: "
+                                                    f"{type(error).__name__}: {error}"}
             except ValueError as error:
                 return {"type": "error", "message": str(error)}
-            except (KeyError, TypeError) as error:
-                return {"type": "error", "message": f"malformed spaces: {error!r}"}
             return {"type": "ok"}
         try:
             if kind == "infer":

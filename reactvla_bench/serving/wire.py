@@ -17,6 +17,14 @@ import numpy as np
 PROTOCOL_VERSION = 1
 ND_ARRAY = 1  # msgpack extension code of a numpy array
 DEFAULT_MAX_FRAME_BYTES = 32 * 1024 * 1024  # three 256x256 cameras are about 0.6 MB
+# Maps and arrays in one frame, at most: a frame of empty maps would otherwise cost about
+# 60 bytes of memory per byte sent. A real frame (observation, task, spaces) has dozens.
+MAX_CONTAINERS = 10_000
+MAX_ARRAY_DIMS = 32
+# Elements of a space, at most (a 2048 x 2048 RGB frame is 12.6 million): the server
+# answers in the client's action space, so the client must not be able to size the reply.
+MAX_SPACE_ELEMENTS = 1 << 24
+NUMERIC_KINDS = "biufc"  # bool, signed, unsigned, float, complex
 
 
 class WireError(ValueError):
@@ -44,11 +52,14 @@ def _ext_hook(code: int, data: bytes) -> Any:
     unpacker.feed(data)
     try:
         dtype_str, shape = unpacker.unpack()
-        dtype = np.dtype(dtype_str)
+        dtype = np.dtype(str(dtype_str))
     except Exception as error:  # noqa: BLE001 - any malformed header is one error
-        raise WireError(f"malformed array header ({error})") from None
-    if dtype.hasobject:
-        raise WireError(f"refusing an array of dtype {dtype}")
+        raise WireError(f"malformed array header ({type(error).__name__})") from None
+    if dtype.kind not in NUMERIC_KINDS or dtype.itemsize == 0 or dtype.fields is not None:
+        raise WireError(f"refusing an array of dtype {dtype}: numbers only")
+    if not isinstance(shape, list) or len(shape) > MAX_ARRAY_DIMS or not all(
+            isinstance(n, int) and not isinstance(n, bool) and n >= 0 for n in shape):
+        raise WireError("malformed array header (the shape is not a list of sizes)")
     payload = data[unpacker.tell():]
     expected = int(np.prod(shape, dtype=np.int64)) * dtype.itemsize
     if len(payload) != expected:
@@ -62,13 +73,32 @@ def encode(message: dict[str, Any]) -> bytes:
     return msgpack.packb(message, default=_default, use_bin_type=True)
 
 
+class _ContainerCount:
+    """msgpack's object and list hook: counts the maps and arrays of one frame."""
+
+    def __init__(self, limit: int):
+        self.left = limit
+
+    def __call__(self, container):
+        self.left -= 1
+        if self.left < 0:
+            raise WireError(f"a frame holds at most {MAX_CONTAINERS} maps and arrays")
+        return container
+
+
 def decode(frame: bytes | str) -> dict[str, Any]:
-    """The map in ``frame``; WireError for anything else."""
+    """The map in ``frame``; WireError for anything else. Bounded: at most
+    ``MAX_CONTAINERS`` maps and arrays, numeric arrays only, no string or binary longer
+    than the frame."""
     if isinstance(frame, str):
         raise WireError("expected a binary msgpack frame, got a text frame")
+    count = _ContainerCount(MAX_CONTAINERS)
+    size = len(frame)
     try:
-        message = msgpack.unpackb(frame, ext_hook=_ext_hook, raw=False,
-                                  strict_map_key=False)
+        message = msgpack.unpackb(frame, ext_hook=_ext_hook, raw=False, strict_map_key=False,
+                                  object_hook=count, list_hook=count,
+                                  max_str_len=size, max_bin_len=size, max_ext_len=size,
+                                  max_array_len=MAX_CONTAINERS, max_map_len=MAX_CONTAINERS)
     except WireError:
         raise
     except Exception as error:  # noqa: BLE001 - msgpack raises several kinds
@@ -100,23 +130,51 @@ def space_to_wire(space: gym.Space) -> dict[str, Any]:
     raise WireError(f"cannot send a space of type {type(space).__name__}")
 
 
+def _bounded(shape: Any) -> tuple[int, ...]:
+    """``shape`` as a tuple of sizes, WireError if it is not one or is too large."""
+    shape = (shape,) if isinstance(shape, int) else shape
+    if not isinstance(shape, (list, tuple)) or len(shape) > MAX_ARRAY_DIMS or not all(
+            isinstance(n, int) and not isinstance(n, bool) and n >= 0 for n in shape):
+        raise WireError(f"a space's shape must be a list of sizes, got {shape!r}")
+    if int(np.prod(shape, dtype=np.float64)) > MAX_SPACE_ELEMENTS:
+        raise WireError(f"a space of shape {tuple(shape)} is over the limit of "
+                        f"{MAX_SPACE_ELEMENTS} elements")
+    return tuple(shape)
+
+
+def _numbers(value: Any) -> np.ndarray:
+    array = np.asarray(value)
+    if array.dtype.kind not in NUMERIC_KINDS:
+        raise WireError(f"a space bound must be numeric, got {array.dtype}")
+    _bounded(list(array.shape))
+    return array
+
+
 def space_from_wire(data: dict[str, Any]) -> gym.Space:
+    """The space ``data`` describes; WireError for a malformed or oversized one."""
+    if not isinstance(data, dict):
+        raise WireError(f"a space must be a map, got {type(data).__name__}")
     kind = data.get("kind")
     if kind == "box":
-        return gym.spaces.Box(np.asarray(data["low"]), np.asarray(data["high"]),
-                              dtype=np.dtype(data["dtype"]))
+        dtype = np.dtype(str(data["dtype"]))
+        if dtype.kind not in NUMERIC_KINDS:
+            raise WireError(f"a box's dtype must be numeric, got {dtype}")
+        return gym.spaces.Box(_numbers(data["low"]), _numbers(data["high"]), dtype=dtype)
     if kind == "dict":
-        return gym.spaces.Dict({key: space_from_wire(sub)
-                                for key, sub in data["spaces"].items()})
+        return gym.spaces.Dict({str(key): space_from_wire(sub)
+                                for key, sub in dict(data["spaces"]).items()})
     if kind == "discrete":
-        return gym.spaces.Discrete(data["n"], start=data["start"])
+        return gym.spaces.Discrete(int(data["n"]), start=int(data["start"]))
     if kind == "multi_discrete":
-        return gym.spaces.MultiDiscrete(np.asarray(data["nvec"]))
+        return gym.spaces.MultiDiscrete(_numbers(data["nvec"]))
     if kind == "multi_binary":
         n = data["n"]
-        return gym.spaces.MultiBinary(n if isinstance(n, int) else list(n))
+        return gym.spaces.MultiBinary(n if isinstance(n, int) and _bounded(n)
+                                      else list(_bounded(n)))
     if kind == "tuple":
-        return gym.spaces.Tuple([space_from_wire(sub) for sub in data["spaces"]])
+        return gym.spaces.Tuple([space_from_wire(sub) for sub in list(data["spaces"])])
     if kind == "text":
-        return gym.spaces.Text(data["max_length"], min_length=data["min_length"])
+        length = int(data["max_length"])
+        _bounded([length])
+        return gym.spaces.Text(length, min_length=int(data["min_length"]))
     raise WireError(f"unknown space kind {kind!r}")

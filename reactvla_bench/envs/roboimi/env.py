@@ -30,6 +30,11 @@ _INSTABILITY_WARNINGS = (
 SUCCESS_HOLD_S = 0.5  # the top reward must hold this long without interruption
 
 
+# Everything mj_step reads: time, qpos, qvel, act, warm start, controls, applied forces,
+# mocap poses, equality activations (MuJoCo's mjSTATE_INTEGRATION).
+_FULL_STATE = mujoco.mjtState.mjSTATE_INTEGRATION
+
+
 class RoboIMIEnv(gym.Env, EzPickle):
     """Dual-arm RoboIMI manipulation.
 
@@ -143,6 +148,32 @@ class RoboIMIEnv(gym.Env, EzPickle):
 
         self._hold_steps = 0
         self._succeeded = False
+        self._needs_reset = True  # stepping before the first reset is an error
+
+    # ----------------------------------------------------------------------------- copies
+
+    def __getstate__(self):
+        """The constructor's arguments (EzPickle) and the full simulation state: a pickled
+        or deep-copied env resumes where the original was, not at time 0."""
+        state = EzPickle.__getstate__(self)
+        physics = np.empty(mujoco.mj_stateSize(self.model, _FULL_STATE))
+        mujoco.mj_getState(self.model, self.data, physics, _FULL_STATE)
+        state["_simulation"] = {
+            "physics": physics, "hold_steps": self._hold_steps, "succeeded": self._succeeded,
+            "needs_reset": self._needs_reset, "np_random": self._np_random,
+        }
+        return state
+
+    def __setstate__(self, state):
+        simulation = state.pop("_simulation", None)
+        EzPickle.__setstate__(self, state)
+        if simulation is not None:
+            mujoco.mj_setState(self.model, self.data, simulation["physics"], _FULL_STATE)
+            mujoco.mj_forward(self.model, self.data)
+            self._hold_steps = simulation["hold_steps"]
+            self._succeeded = simulation["succeeded"]
+            self._needs_reset = simulation["needs_reset"]
+            self._np_random = simulation["np_random"]
 
     # ----------------------------------------------------------------- spaces and observations
 
@@ -194,6 +225,7 @@ class RoboIMIEnv(gym.Env, EzPickle):
         mujoco.mj_forward(self.model, self.data)
         self._hold_steps = 0
         self._succeeded = False
+        self._needs_reset = False
         info = {"instruction": self.instruction, "is_success": False}
         return self._observation(), info
 
@@ -214,6 +246,8 @@ class RoboIMIEnv(gym.Env, EzPickle):
         return np.clip(action, self.action_space.low, self.action_space.high)
 
     def step(self, action):
+        if self._needs_reset:
+            raise gym.error.ResetNeeded("call reset() before step()")
         self.data.ctrl[:] = self.validate_action(action)
         warnings_before = self._instability_warnings()
         mujoco.mj_step(self.model, self.data, nstep=self.frame_skip)
