@@ -62,6 +62,27 @@ def parse_key_values(items: Sequence[str] | None, option: str) -> dict:
     return result
 
 
+def policy_kwargs_of(args: argparse.Namespace) -> dict:
+    """``--policy-kwargs``, with ``trust_checkpoint=True`` for ``--trust-checkpoint`` (so
+    the row records it), for a policy whose factory takes it."""
+    import inspect
+
+    from .registry import UnknownPolicyError, policy_factory
+
+    kwargs = parse_key_values(args.policy_kwargs, "--policy-kwargs")
+    if args.trust_checkpoint:
+        try:
+            takes = "trust_checkpoint" in inspect.signature(
+                policy_factory(args.policy)).parameters
+        except (UnknownPolicyError, TypeError, ValueError):
+            takes = False
+        if not takes:
+            raise UsageError(f"--trust-checkpoint applies to policies whose checkpoints can "
+                             f"hold code (sb3, lerobot), not {args.policy!r}")
+        kwargs["trust_checkpoint"] = True
+    return kwargs
+
+
 def require(module: str, option: str, extra: str) -> None:
     """UsageError naming the extra to install when ``option`` needs a missing module."""
     import importlib.util
@@ -157,7 +178,7 @@ def cmd_run(args: argparse.Namespace) -> int:
             timing=Timing(mode=args.timing, latency_ms=args.latency_ms,
                           continue_chunk=args.continue_chunk, warmup_calls=args.warmup_calls),
             env_kwargs=parse_key_values(args.env_kwargs, "--env-kwargs"),
-            policy_kwargs=parse_key_values(args.policy_kwargs, "--policy-kwargs"),
+            policy_kwargs=policy_kwargs_of(args),
             video_dir=args.video, rerun_dir=args.record_rerun,
             record_episodes=args.record_episodes, retry_errors=args.retry_errors,
             replay_stale=args.replay_stale,
@@ -287,7 +308,7 @@ def cmd_serve(args: argparse.Namespace) -> int:
         args.max_frame_mb * 1024 * 1024)
     if limit < 1024:
         raise UsageError(f"--max-frame-mb must be at least 0.001, got {args.max_frame_mb}")
-    kwargs = parse_key_values(args.policy_kwargs, "--policy-kwargs")
+    kwargs = policy_kwargs_of(args)
     token = args.token
     if args.token_file is not None:
         if token is not None:
@@ -469,6 +490,9 @@ def build_parser() -> argparse.ArgumentParser:
                      help="write a rerun .rrd per episode")
     run.add_argument("--record-episodes", type=int, default=None, metavar="K",
                      help="record only the first K episodes")
+    run.add_argument("--trust-checkpoint", action="store_true",
+                     help="let the checkpoint run code where its format can (SB3 pickles, "
+                          "LeRobot processor classes); recorded in the row's policy_kwargs")
     run.add_argument("--retry-errors", action="store_true",
                      help="play again the episodes whose rows hold an error (the new row "
                           "supersedes the old one; the file stays append-only)")
@@ -510,6 +534,9 @@ def build_parser() -> argparse.ArgumentParser:
     server.add_argument("--policy-kwargs", nargs="*", metavar="KEY=VALUE",
                         help="policy overrides")
     server.add_argument("--device", default="cpu", help="device for the policy")
+    server.add_argument("--trust-checkpoint", action="store_true",
+                        help="let the checkpoint run code where its format can (SB3 pickles, "
+                             "LeRobot processor classes)")
     server.add_argument("--host", default="127.0.0.1",
                         help="address to listen on (default: loopback only)")
     server.add_argument("--port", type=int, default=8765, help="port (0: any free one)")

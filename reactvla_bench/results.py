@@ -166,6 +166,8 @@ class ResultsFile:
         self.path = Path(path)
         if self.path.is_dir():
             raise ResultsFileError(f"{self.path} is a folder, not a results file")
+        if self.path.exists() and not self.path.is_file():
+            raise ResultsFileError(f"{self.path} is not a regular file")
         self._prepared = False
         self._rows = read_rows(self.path) if self.path.exists() else []
 
@@ -312,6 +314,8 @@ def read_rows(path: str | Path) -> list[dict[str, str]]:
     version added to an older file are empty); ResultsFileError, one line, for a file that
     cannot be read or is not one."""
     path = Path(path)
+    if path.exists() and not path.is_file():  # a device such as /dev/full never ends
+        raise ResultsFileError(f"{path} is not a regular file")
     try:
         data = path.read_bytes()
     except OSError as error:

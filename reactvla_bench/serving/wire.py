@@ -159,7 +159,8 @@ def space_from_wire(data: dict[str, Any]) -> gym.Space:
         dtype = np.dtype(str(data["dtype"]))
         if dtype.kind not in NUMERIC_KINDS:
             raise WireError(f"a box's dtype must be numeric, got {dtype}")
-        return gym.spaces.Box(_numbers(data["low"]), _numbers(data["high"]), dtype=dtype)
+        return gym.spaces.Box(_numbers(data["low"]).astype(dtype),
+                              _numbers(data["high"]).astype(dtype), dtype=dtype)
     if kind == "dict":
         return gym.spaces.Dict({str(key): space_from_wire(sub)
                                 for key, sub in dict(data["spaces"]).items()})

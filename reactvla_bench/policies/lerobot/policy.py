@@ -19,6 +19,7 @@ from __future__ import annotations
 
 import contextlib
 import io
+import json
 import os
 from pathlib import Path
 from typing import Any
@@ -47,13 +48,36 @@ def parse_cameras(cameras: str | dict[str, str] | None) -> dict[str, str]:
     return mapping
 
 
+def foreign_processor_steps(folder: str | Path) -> list[str]:
+    """The processor steps of a checkpoint that LeRobot would import by a module path
+    outside LeRobot (a step's ``"class"``, where LeRobot's own steps give a
+    ``"registry_name"``): importing and building them runs code the checkpoint names."""
+    found = []
+    for path in sorted(Path(folder).glob("*processor*.json")):
+        try:
+            steps = json.loads(path.read_text()).get("steps", [])
+        except (OSError, ValueError, AttributeError):
+            continue  # LeRobot's own loader reports a malformed file
+        for step in steps if isinstance(steps, list) else []:
+            target = step.get("class") if isinstance(step, dict) else None
+            if target and "registry_name" not in step and not str(target).startswith(
+                    "lerobot."):
+                found.append(f"{path.name}: {target}")
+    return found
+
+
 class LeRobotPolicy:
     def __init__(self, checkpoint: str | None = None, cameras: str | dict | None = None,
                  device: str = "cpu", vlm_dir: str | None = None,
-                 n_action_steps: int | None = None):
+                 n_action_steps: int | None = None, trust_checkpoint: bool = False):
         if checkpoint is None or not Path(checkpoint, "config.json").is_file():
             raise ValueError("the lerobot policy needs --checkpoint FOLDER holding a LeRobot "
                              "config.json (what save_pretrained writes)")
+        foreign = foreign_processor_steps(checkpoint)
+        if foreign and not trust_checkpoint:
+            raise ValueError(f"the checkpoint's processors name classes outside LeRobot "
+                             f"({'; '.join(foreign)}), which loading would import and run; "
+                             "load it only if you trust its source: --trust-checkpoint")
         os.environ.setdefault("HF_HUB_OFFLINE", "1")  # a local folder needs no model hub
         try:
             import torch

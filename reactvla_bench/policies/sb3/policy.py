@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import importlib
 import json
+import re
 import zipfile
 from pathlib import Path
 from typing import Any
@@ -83,19 +84,102 @@ def algorithm_class(name: str) -> Any:
                           f"{package.replace('_', '-')}") from None
 
 
+# ---------------------------------------------------------------- loading without pickles
+#
+# An SB3 model's ``data`` holds cloudpickled objects (the spaces, the policy class, the
+# schedules, training state), which SB3's load would unpickle: code from the file would
+# run. Every one is given instead (``custom_objects``, which SB3 uses in their place), from
+# sources that run nothing: the spaces from the ``train.json`` that `reactvla-bench train`
+# writes beside the model, the policy class by name from the algorithm's own aliases,
+# constant schedules, and nothing for what only training reads. The weights (``*.pth``)
+# SB3 loads with ``weights_only=True``. A model with other pickled entries loads only
+# with ``trust_checkpoint=True`` (``--trust-checkpoint``).
+
+TRAINING_ONLY = ("_last_obs", "_last_episode_starts", "_last_original_obs", "ep_info_buffer",
+                 "ep_success_buffer", "action_noise", "_episode_storage")
+
+
+def _constant_schedule(value: float):
+    from stable_baselines3.common import utils
+
+    if hasattr(utils, "ConstantSchedule"):  # SB3 2.7 and later
+        return utils.FloatSchedule(utils.ConstantSchedule(value))
+    return utils.get_schedule_fn(value)
+
+
+def _spaces_from_record(folder: Path) -> dict[str, gym.Space]:
+    """The model's spaces from train.json: described there, or (older records) those of the
+    env it was trained on, when that is a registered id (importing nothing it names)."""
+    from ...serving.wire import space_from_wire
+
+    record_path = folder / "train.json"
+    if not record_path.is_file():
+        return {}
+    record = json.loads(record_path.read_text())
+    if "observation_space" in record and "action_space" in record:
+        return {name: space_from_wire(record[name])
+                for name in ("observation_space", "action_space")}
+    env_id = str(record.get("env_id", ""))
+    if not env_id or ":" in env_id:
+        return {}
+    from .training import make_training_env
+
+    env = make_training_env(env_id, dict(record.get("env_kwargs") or {}))
+    try:
+        return {"observation_space": env.observation_space, "action_space": env.action_space}
+    finally:
+        env.close()
+
+
+def safe_objects(path: Path, algorithm: Any) -> tuple[dict[str, Any], list[str]]:
+    """``custom_objects`` that stand in for every pickled entry of the model's data, and the
+    entries none stands in for (which only a trusted load may unpickle)."""
+    from stable_baselines3.common.type_aliases import TrainFreq, TrainFrequencyUnit
+
+    with zipfile.ZipFile(path) as archive:
+        data = json.loads(archive.read("data"))
+    pickled = [key for key, value in data.items()
+               if isinstance(value, dict) and ":serialized:" in value]
+    known: dict[str, Any] = {key: None for key in TRAINING_ONLY}
+    known.update(NO_BUFFER)
+    known.update(rollout_buffer_class=None, rollout_buffer_kwargs={},
+                 lr_schedule=_constant_schedule(0.0), clip_range=_constant_schedule(0.2),
+                 clip_range_vf=None, exploration_schedule=_constant_schedule(0.0),
+                 train_freq=TrainFreq(1, TrainFrequencyUnit.STEP))
+    known.update(_spaces_from_record(path.parent))
+    policy_class = data.get("policy_class", {})
+    match = re.match(r"<function (\w+)\.__init__", str(policy_class.get("__init__", "")))
+    # the algorithm's own policy classes, by their class names (MultiInputPolicy for SAC
+    # is MultiInputPolicy, for PPO MultiInputActorCriticPolicy)
+    classes = {cls.__name__: cls for cls in getattr(algorithm, "policy_aliases", {}).values()}
+    if match and match.group(1) in classes:
+        known["policy_class"] = classes[match.group(1)]
+    custom = {key: known[key] for key in pickled if key in known}
+    custom.update({key: value for key, value in NO_BUFFER.items() if key in data})
+    return custom, [key for key in pickled if key not in known]
+
+
 class SB3Policy:
     raw_obs = True  # works on any env whose observation the model was trained on
 
     def __init__(self, checkpoint: str | None = None, algo: str | None = None,
-                 device: str = "cpu", deterministic: bool = True):
+                 device: str = "cpu", deterministic: bool = True,
+                 trust_checkpoint: bool = False):
         if checkpoint is None:
             raise ValueError("the sb3 policy needs --checkpoint (a model .zip, or the folder "
                              "`reactvla-bench train --policy sb3` wrote)")
         path = model_path(checkpoint)
         self.algorithm = (algo or algorithm_in(path)).lower()
-        custom = NO_BUFFER if self.algorithm in OFF_POLICY else None
-        self.model = algorithm_class(self.algorithm).load(str(path), device=device,
-                                                          custom_objects=custom)
+        cls = algorithm_class(self.algorithm)
+        custom, unsafe = safe_objects(path, cls)
+        if unsafe and not trust_checkpoint:
+            raise ValueError(f"{path} holds pickled objects ({', '.join(unsafe)}) that would "
+                             "run code when loaded; load it only if you trust its source: "
+                             "--trust-checkpoint")
+        if trust_checkpoint:  # unpickle what the file holds, but never a replay buffer
+            custom = {key: value for key, value in NO_BUFFER.items()} \
+                if self.algorithm in OFF_POLICY else {}
+        self.model = cls.load(str(path), device=device, custom_objects=custom)
         self.deterministic = bool(deterministic)
         space = self.model.observation_space
         # On our envs: the observation keys the model was trained on (its obs_mode); a model

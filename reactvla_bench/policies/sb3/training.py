@@ -16,7 +16,9 @@ from pathlib import Path
 from typing import Any
 
 import gymnasium as gym
+import numpy as np
 
+from ...serving.wire import space_to_wire
 from .policy import MODEL_FILE, OFF_POLICY, algorithm_class
 from .spaces import FlattenDict, is_nested
 
@@ -39,6 +41,13 @@ def is_goal_conditioned(env: gym.Env) -> bool:
     space = env.observation_space
     return (isinstance(space, gym.spaces.Dict) and GOAL_KEYS <= set(space.spaces)
             and callable(getattr(env.unwrapped, "compute_reward", None)))
+
+
+def _plain(value: Any) -> Any:
+    """JSON for what json cannot write: arrays as lists, anything else as text."""
+    if isinstance(value, np.ndarray | np.generic):
+        return value.tolist()
+    return str(value)
 
 
 def policy_network(space: gym.Space) -> str:
@@ -97,6 +106,9 @@ def train(env_id: str, out: str, steps: int, algo: str = "SAC", n_envs: int = 2,
               "her": "replay_buffer_class" in kwargs, "network": network,
               "env_kwargs": env_kwargs, "seconds": round(seconds, 1),
               "algo_kwargs": {key: value for key, value in kwargs.items()
-                              if key != "replay_buffer_class"}}
-    (folder / "train.json").write_text(json.dumps(record, indent=2, default=str) + "\n")
+                              if key != "replay_buffer_class"},
+              # the spaces in a form that loads without unpickling (policy.safe_objects)
+              "observation_space": space_to_wire(model.observation_space),
+              "action_space": space_to_wire(model.action_space)}
+    (folder / "train.json").write_text(json.dumps(record, indent=2, default=_plain) + "\n")
     return SB3Result(steps=steps, checkpoint=str(folder / MODEL_FILE), seconds=seconds)
