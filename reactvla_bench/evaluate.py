@@ -102,6 +102,8 @@ def evaluate(config: RunConfig, on_row: Callable[[dict[str, Any]], None] | None 
         if on_plan is not None:
             on_plan(status)
 
+    if pending:
+        results.prepare()  # a file that cannot be written fails now, not after an episode
     played, interrupted = 0, False
     try:
         for row in play(plan, pending, ready):

@@ -183,7 +183,7 @@ class ResultsFile:
     def _open_locked(self):
         try:
             self.path.parent.mkdir(parents=True, exist_ok=True)
-            handle = open(self.path, "a+b")
+            handle = open(self.path, "a+b", buffering=0)  # no buffer to flush behind our back
         except OSError as error:
             raise ResultsFileError(f"cannot write {self.path}: {_os_problem(error)}") from None
         fcntl.flock(handle.fileno(), fcntl.LOCK_EX)
@@ -197,7 +197,7 @@ class ResultsFile:
         if len(data) < len(header) and header.startswith(data):
             # new, or a header cut short: no row can be lost, write it whole
             handle.truncate(0)
-            handle.write(header)
+            _write_all(handle, header, 0, self.path)
         else:
             keep = complete_prefix(data)
             if keep < len(data):
@@ -206,7 +206,6 @@ class ResultsFile:
             if not data.startswith(header):
                 self._upgrade(data)
                 return
-        handle.flush()
         os.fsync(handle.fileno())
 
     def _upgrade(self, data: bytes) -> None:
@@ -234,6 +233,17 @@ class ResultsFile:
         csv.writer(buffer, lineterminator="\n").writerow(list(values))
         return buffer.getvalue()
 
+    def prepare(self) -> None:
+        """Make the file ready for appending now (repaired, upgraded, with a header), so a
+        file that cannot be written fails before any episode is played."""
+        if not self._prepared:
+            handle = self._open_locked()
+            try:
+                self._prepare(handle)
+            finally:
+                handle.close()
+            self._prepared = True
+
     def append(self, row: Mapping[str, Any]) -> None:
         """Write one episode row and make it durable before returning."""
         values = {column: format_value(row.get(column)) for column in COLUMNS}
@@ -246,23 +256,30 @@ class ResultsFile:
                     handle.close()  # upgraded: the path names a new file now
                     handle = self._open_locked()
                 self._prepared = True
-            handle.seek(0, os.SEEK_END)
-            size = handle.tell()
-            try:
-                handle.write(line)
-                handle.flush()
-                os.fsync(handle.fileno())
-            except OSError as error:  # a full disk: leave no partial row behind
-                try:
-                    handle.truncate(size)
-                    os.fsync(handle.fileno())
-                except OSError:
-                    pass
-                raise ResultsFileError(f"cannot write {self.path}: {_os_problem(error)}; "
-                                       "every row written before is kept") from None
+            size = handle.seek(0, os.SEEK_END)
+            _write_all(handle, line, size, self.path)
         finally:
             handle.close()
         self._rows.append(values)
+
+
+def _write_all(handle, data: bytes, size: int, path: Path) -> None:
+    """Write ``data`` at the end of the file (``size`` bytes before it) and fsync; on a
+    full disk, cut the file back to ``size``, so no partial row stays behind."""
+    try:
+        view = memoryview(data)
+        while view:
+            written = handle.write(view)  # unbuffered: may write part of it
+            view = view[written:]
+        os.fsync(handle.fileno())
+    except OSError as error:
+        try:
+            os.ftruncate(handle.fileno(), size)
+            os.fsync(handle.fileno())
+        except OSError:
+            pass
+        raise ResultsFileError(f"cannot write {path}: {_os_problem(error)}; every row "
+                               "written before is kept") from None
 
 
 def _parse(path: Path, data: bytes) -> tuple[list[str], list[dict[str, str]]]:

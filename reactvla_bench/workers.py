@@ -15,6 +15,7 @@ import signal
 import sys
 import threading
 import time
+from collections import deque
 from collections.abc import Callable, Iterator
 from typing import Any
 
@@ -64,7 +65,6 @@ def _worker(plan: Plan, tasks: mp.Queue, results: mp.Queue, worker_id: int,
     results.put(("ready", worker_id, None))
     try:
         while (episode := tasks.get()) is not None:
-            results.put(("start", worker_id, episode))
             try:
                 row = player.play(episode)
             except Exception as error:  # noqa: BLE001 - a harness fault: this episode only
@@ -81,64 +81,91 @@ def crash_row(plan: Plan, episode: Episode, error: str) -> dict[str, Any]:
     return make_row(plan, episode, EpisodeOutcome(error=error), None)
 
 
+MAX_EARLY_DEATHS = 3  # workers that die before they are ready, before the run gives up
+
+
 def _play_in_workers(plan: Plan, episodes: list[Episode],
                      on_ready: Callable[[], None]) -> Iterator[dict[str, Any]]:
+    """The pool: this process hands each worker one episode at a time, so it always knows
+    what a worker is playing. A worker that dies gets a crash row for that episode and a
+    successor for the episodes still to play."""
     context = mp.get_context("spawn")  # MuJoCo's EGL contexts cannot cross a fork
-    tasks, results = context.Queue(), context.Queue()
-    for episode in episodes:
-        tasks.put(episode)
-    count = min(plan.config.workers, len(episodes))
-    for _ in range(count):
-        tasks.put(None)
-    processes = [context.Process(target=_worker, args=(plan, tasks, results, i, os.getpid()),
-                                 daemon=True) for i in range(count)]
-    for process in processes:
-        process.start()
+    results = context.Queue()
+    pending = deque(episodes)
+    workers: dict[int, tuple[Any, Any]] = {}  # id -> (process, its task queue)
+    queues: list[Any] = [results]
     in_flight: dict[int, Episode] = {}
-    alive = set(range(count))
-    ready = False
+    ready: set[int] = set()
+    announced = False
+    early_deaths = 0
+
+    def spawn() -> None:
+        worker_id = len(queues)
+        tasks = context.Queue()
+        queues.append(tasks)
+        process = context.Process(target=_worker,
+                                  args=(plan, tasks, results, worker_id, os.getpid()),
+                                  daemon=True)
+        process.start()
+        workers[worker_id] = (process, tasks)
+
+    def dispatch(worker_id: int) -> None:
+        tasks = workers[worker_id][1]
+        if pending:
+            in_flight[worker_id] = pending.popleft()
+            tasks.put(in_flight[worker_id])
+        else:
+            tasks.put(None)  # nothing left: the worker closes and says goodbye
+
+    for _ in range(min(plan.config.workers, len(episodes))):
+        spawn()
     try:
-        while alive:
+        while workers:
             try:
-                kind, worker, payload = results.get(timeout=1.0)
+                kind, worker, payload = results.get(timeout=0.5)
             except queue_module.Empty:
-                for worker in list(alive):
-                    if not processes[worker].is_alive():  # died without saying goodbye
-                        alive.discard(worker)
-                        if worker in in_flight:
-                            yield crash_row(plan, in_flight.pop(worker),
-                                            f"worker process died (exit code "
-                                            f"{processes[worker].exitcode})")
+                for worker, (process, _) in list(workers.items()):
+                    if process.is_alive():
+                        continue
+                    del workers[worker]  # died without saying goodbye
+                    episode = in_flight.pop(worker, None)
+                    if episode is not None:
+                        yield crash_row(plan, episode, f"worker process died (exit code "
+                                                       f"{process.exitcode})")
+                    elif worker not in ready:
+                        early_deaths += 1
+                        if early_deaths >= MAX_EARLY_DEATHS:
+                            raise SetupError(f"worker processes die before they are ready "
+                                             f"(exit code {process.exitcode})") from None
+                    if pending and len(workers) < plan.config.workers:
+                        spawn()
                 continue
+            if worker not in workers:
+                continue  # a message of a worker already given up for dead
             if kind == "fatal":
                 raise SetupError(payload)
             if kind == "ready":
-                if not ready:
+                ready.add(worker)
+                if not announced:
                     on_ready()
-                ready = True
-            elif kind == "start":
-                in_flight[worker] = payload
+                    announced = True
+                dispatch(worker)
             elif kind == "row":
                 in_flight.pop(worker, None)
                 yield payload
+                dispatch(worker)
             elif kind == "exit":
-                alive.discard(worker)
-                if worker in in_flight:  # it left with an episode unfinished
-                    yield crash_row(plan, in_flight.pop(worker), "the worker exited while "
-                                                                 "playing this episode")
-    finally:
-        for process in processes:
-            # A worker that said goodbye is still flushing its queue and exiting: killing it
-            # now would leak its semaphores (and the resource tracker would say so).
-            if not alive:
+                process = workers.pop(worker)[0]
                 process.join(timeout=10)
+    finally:
+        for process, _ in workers.values():
             if process.is_alive():
                 process.terminate()
             process.join(timeout=10)
-        # Episodes never taken stay buffered in the task queue; without this the parent
+        # Episodes never taken stay buffered in a task queue; without this the parent
         # would wait at exit for a pipe no worker reads any more (a long run interrupted).
-        tasks.cancel_join_thread()
-        results.cancel_join_thread()
+        for channel in queues:
+            channel.cancel_join_thread()
 
 
 def play(plan: Plan, episodes: list[Episode],
