@@ -332,7 +332,9 @@ def cmd_serve(args: argparse.Namespace) -> int:
                              "$REACTVLA_BENCH_TOKEN), or --allow-no-token")
         print(f"reactvla-bench: warning: serving on {args.host} without a token: anyone who "
               "can reach this port can use the policy", file=sys.stderr)
-    from .serving.server import PolicyServer
+    from .serving.server import PolicyServer, bound_allocator_arenas
+
+    bound_allocator_arenas()
 
     def build():
         return policy_from(args.policy, args.checkpoint, kwargs, args.device)

@@ -15,6 +15,7 @@ GPU work (openpi #983 measured before the device had finished).
 
 from __future__ import annotations
 
+import ctypes
 import errno
 import hmac
 import socket
@@ -86,6 +87,23 @@ def listening_socket(host: str, port: int, log: Callable[[str], None]) -> Retryi
         sock.close()
         raise
     return sock
+
+
+M_ARENA_MAX = -8  # glibc's malloc.h
+
+
+def bound_allocator_arenas(arenas: int = 2) -> None:
+    """Keep glibc's malloc to ``arenas`` arenas. It gives each new thread (one per
+    connection here) an arena of its own, up to 8 per core, and each keeps the memory its
+    thread freed, so a server that has seen many connections holds far more memory than it
+    uses (benchmarks/serving_soak.py: +78 MB over 3000 calls with the default, flat with
+    two). Elsewhere than glibc, nothing."""
+    if not sys.platform.startswith("linux"):
+        return
+    try:
+        ctypes.CDLL(None).mallopt(M_ARENA_MAX, arenas)
+    except (OSError, AttributeError):
+        pass
 
 
 def raise_frame_limit(connection: ServerConnection, limit: int) -> None:
