@@ -140,7 +140,8 @@ def main() -> int:
     print(stamp("serving soak", f"{args.clients} clients", f"{args.calls} calls each"))
     print(f"{args.clients} clients x {episodes * STEPS} calls ({episodes} episodes of {STEPS} "
           f"steps each) plus one hostile client, {elapsed:.1f} s, server alive: {alive}")
-    print(f"hostile frames sent: {sum(counts.values())} ({', '.join(f'{k} {v}' for k, v in counts.items())})")
+    sent = ", ".join(f"{name} {count}" for name, count in counts.items())
+    print(f"hostile frames sent: {sum(counts.values())} ({sent})")
     print(f"rewards equal to in-process: {equal} ({sum(len(s) for s in seeds)} episodes)")
     quarters = [rss[min(len(rss) - 1, len(rss) * q // 4)] for q in (1, 2, 3)]
     print(f"server RSS MB: start {rss[0]:.0f}, at a quarter, half, three quarters of the run "
