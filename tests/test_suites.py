@@ -8,6 +8,7 @@ import csv
 import re
 import shutil
 import subprocess
+import sys
 from pathlib import Path
 
 import gymnasium as gym
@@ -96,9 +97,9 @@ def test_every_harness_module_is_checked():
 def test_the_layering_contract_holds():
     """import-linter's contracts in pyproject.toml: the layers of the harness and the
     suites' independence from it."""
-    executable = shutil.which("lint-imports")
-    assert executable, "import-linter is a dev dependency"
-    result = subprocess.run([executable, str(ROOT / "pyproject.toml")],
+    code = ("import sys; from importlinter.cli import lint_imports; "
+            "sys.exit(lint_imports(config_filename=sys.argv[1], no_cache=True, no_logo=True))")
+    result = subprocess.run([sys.executable, "-c", code, str(ROOT / "pyproject.toml")],
                             cwd=ROOT, capture_output=True, text=True, timeout=300)
     assert result.returncode == 0, result.stdout + result.stderr
     assert "0 broken" in result.stdout
