@@ -4,8 +4,11 @@ plays planned episodes with them (in a worker or in-process).
 
 from __future__ import annotations
 
+import difflib
+import importlib
 import inspect
 import json
+import re
 from typing import Any
 
 import gymnasium as gym
@@ -35,8 +38,38 @@ def policy_from(name: str, checkpoint: str | None, policy_kwargs: dict[str, Any]
     try:
         return make_policy(name, checkpoint=checkpoint, **kwargs)
     except Exception as error:  # noqa: BLE001 - reported as one line
+        hint = unexpected_keyword_hint(error, factory)
         raise SetupError(f"cannot build policy {name!r}: "
-                         f"{type(error).__name__}: {error}") from None
+                         f"{type(error).__name__}: {error}{hint}") from None
+
+
+def unexpected_keyword_hint(error: Exception, function: Any) -> str:
+    """For "got an unexpected keyword argument 'X'": the arguments ``function`` takes,
+    and the nearest to X."""
+    match = re.search(r"unexpected keyword argument '(\w+)'", str(error))
+    if not isinstance(error, TypeError) or match is None:
+        return ""
+    try:
+        parameters = inspect.signature(function).parameters
+    except (TypeError, ValueError):
+        return ""
+    names = [n for n, p in parameters.items() if n not in ("self", "checkpoint")
+             and p.kind not in (p.VAR_POSITIONAL, p.VAR_KEYWORD)]
+    close = difflib.get_close_matches(match.group(1), names, n=1, cutoff=0.5)
+    suggestion = f"did you mean {close[0]!r}? " if close else ""
+    return f" ({suggestion}it takes {', '.join(names) or 'no arguments'})"
+
+
+def env_entry_point(env_id: str) -> Any:
+    """The callable a Gymnasium id builds its env with, or None."""
+    try:
+        entry = gym.spec(env_id).entry_point
+        if callable(entry):
+            return entry
+        module, _, attribute = str(entry).partition(":")
+        return getattr(importlib.import_module(module), attribute)
+    except Exception:  # noqa: BLE001 - only for a hint
+        return None
 
 
 def env_kwargs_for(plan: Plan, episode: Episode, traits: PolicyTraits) -> dict[str, Any]:
@@ -93,13 +126,14 @@ class Player:
         key = json.dumps(kwargs, sort_keys=True, default=str)
         if self.env is not None and key == self._env_key:
             return self.env
-        self.close()
+        self._close_env()
         env_id = self.plan.config.env_id
         try:
             env = gym.make(env_id, **kwargs)
         except Exception as error:  # noqa: BLE001
+            hint = unexpected_keyword_hint(error, env_entry_point(env_id))
             raise SetupError(f"cannot build env {env_id!r}: "
-                             f"{type(error).__name__}: {error}") from None
+                             f"{type(error).__name__}: {error}{hint}") from None
         if self.traits.check_spaces is not None:
             try:
                 self.traits.check_spaces(env.observation_space, env.action_space, env_id)
@@ -123,6 +157,15 @@ class Player:
         return make_row(self.plan, episode, outcome, self.traits.num_parameters)
 
     def close(self) -> None:
+        """Close the env, then release the policy (its ``close`` trait)."""
+        self._close_env()
+        if self.traits.close is not None:
+            try:
+                self.traits.close()
+            except Exception:  # noqa: BLE001 - nothing left to lose at the end of a run
+                pass
+
+    def _close_env(self) -> None:
         if self.env is not None:
             env, self.env = self.env, None
             env.close()

@@ -58,6 +58,9 @@ def parse_key_values(items: Sequence[str] | None, option: str) -> dict:
         try:
             result[key] = ast.literal_eval(text)
         except (ValueError, SyntaxError):
+            if text and text[0] in "([{'\"":  # meant as a literal, but not one
+                raise UsageError(f"{option} {key}={text} is not a valid Python literal "
+                                 "(a tuple is written (64, 64))") from None
             result[key] = text
     return result
 
@@ -88,7 +91,8 @@ def require(module: str, option: str, extra: str) -> None:
     import importlib.util
 
     if importlib.util.find_spec(module) is None:
-        raise UsageError(f"{option} needs {module}: pip install 'reactvla-bench[{extra}]'")
+        raise UsageError(f"{option} needs {module}: pip install -e '.[{extra}]' in a clone of "
+                         "reactvla-bench")
 
 
 def cmd_list(args: argparse.Namespace) -> int:
@@ -228,8 +232,15 @@ def cmd_run(args: argparse.Namespace) -> int:
         done = [int(row["success"]) for row in rows]
         print(f"{env_id}: {report.tasks} tasks, {len(done)} episodes, success "
               f"{sum(done) / max(len(done), 1):.1%}")
+        per_task: dict[str, list[int]] = {}
+        for row in rows:
+            per_task.setdefault(row["task_id"], []).append(int(row["success"]))
+        print("success per task: " + ", ".join(
+            f"{task}: {sum(v)}/{len(v)}" for task, v in sorted(
+                per_task.items(), key=lambda item: int(item[0] or 0))))
     already = len(rows) - report.played
-    print(f"{report.played} episodes played in {elapsed:.1f} s with {args.workers} "
+    episodes = "episode" if report.played == 1 else "episodes"
+    print(f"{report.played} {episodes} played in {elapsed:.1f} s of wall clock with {args.workers} "
           f"worker(s){f', {already} already in the file' if already else ''}; "
           f"results: {args.out}")
     if report.interrupted:
@@ -267,6 +278,9 @@ def cmd_leaderboard(args: argparse.Namespace) -> int:
         raise UsageError("the result files hold no episodes")
     if args.plot:
         require("matplotlib", "--plot", "plot")
+    if args.out and Path(args.out).suffix.lower() in (".png", ".pdf", ".svg", ".jpg"):
+        raise UsageError(f"--out writes the table ({', '.join(leaderboard.FORMATS)}); "
+                         f"for a figure give --plot {args.out}")
     text = leaderboard.render(leaderboard.tables_for(aggregates, args.table), args.format)
     if args.out:
         Path(args.out).parent.mkdir(parents=True, exist_ok=True)
@@ -363,8 +377,24 @@ def cmd_serve(args: argparse.Namespace) -> int:
     return 0
 
 
+class HelpFormatter(argparse.HelpFormatter):
+    """Shows each option's default, where it has one and its help does not say it."""
+
+    def _get_help_string(self, action: argparse.Action) -> str:
+        text = action.help or ""
+        if action.option_strings and action.default not in (None, False, argparse.SUPPRESS) \
+                and "default" not in text:
+            text += " (default: %(default)s)"
+        return text
+
+
 class Parser(argparse.ArgumentParser):
-    """argparse, but a usage error is one line (and exit status 2), like every other."""
+    """argparse, but a usage error is one line (and exit status 2), like every other; and
+    ``--help`` shows the defaults."""
+
+    def __init__(self, *args, **kwargs):
+        kwargs.setdefault("formatter_class", HelpFormatter)
+        super().__init__(*args, **kwargs)
 
     def error(self, message: str):  # type: ignore[override]
         self.exit(EXIT_USAGE, f"{self.prog}: error: {message} (see {self.prog} --help)\n")
@@ -421,7 +451,7 @@ def cmd_train(args: argparse.Namespace) -> int:
         train = getattr(importlib.import_module(module), function)
     except ImportError as error:
         raise UsageError(f"training {args.policy} needs {error.name}: "
-                         "pip install 'reactvla-bench[policies]'") from None
+                         "pip install -e '.[policies]' in a clone of reactvla-bench") from None
     overrides = parse_key_values(args.config_kwargs, "--config-kwargs")
     started = time.perf_counter()
     try:
@@ -569,6 +599,12 @@ def build_parser() -> argparse.ArgumentParser:
 
 
 def main(argv: Sequence[str] | None = None) -> int:
+    import os
+
+    # `--policy mymodule:factory` finds mymodule.py in the current folder, as python -m
+    # would; appended, so it never shadows an installed package.
+    if "" not in sys.path and os.getcwd() not in sys.path:
+        sys.path.append(os.getcwd())
     parser = build_parser()
     args = parser.parse_args(argv)
     try:

@@ -91,13 +91,25 @@ class EpisodeOutcome:
     error: str = ""
 
 
-def check_chunk(chunk: Any, action_shape: tuple[int, ...]) -> np.ndarray:
-    """The policy's output as a float32 (K, action_dim) array; PolicyFault if it is not one.
+def check_chunk(chunk: Any, action_shape: tuple[int, ...],
+                dtype: Any = np.float32) -> np.ndarray:
+    """The policy's output as a (K, *action_shape) array of the action space's ``dtype``
+    (float32 for continuous actions); PolicyFault if it is not one.
 
-    A single action of shape ``action_shape`` is accepted as a chunk of one.
+    A single action of shape ``action_shape`` is accepted as a chunk of one. Discrete
+    actions (an integer dtype) must be whole numbers.
     """
-    if isinstance(chunk, np.ndarray) and chunk.dtype == np.float32:
+    if isinstance(chunk, np.ndarray) and chunk.dtype == dtype:
         array = chunk  # the common case: no conversion
+    elif np.dtype(dtype).kind in "iub":
+        try:
+            values = np.asarray(chunk, dtype=np.float64)
+        except (TypeError, ValueError) as error:
+            raise PolicyFault(f"policy returned a non-numeric action ({error})") from None
+        if not np.all(np.isfinite(values)) or not np.all(values == np.round(values)):
+            raise PolicyFault(f"policy returned {values.ravel()[:4].tolist()} for a discrete "
+                              "action space, which takes whole numbers")
+        array = values.astype(dtype)
     else:
         try:
             array = np.asarray(chunk, dtype=np.float32)
@@ -160,6 +172,9 @@ def run_episode(env: Any, policy: Any, env_id: str, seed: int, timing: Timing,
     period = 1.0 / task.control_hz if task.control_hz else 0.0
     cap = step_cap or DEFAULT_STEP_CAP
     shape = env.action_space.shape
+    dtype = env.action_space.dtype if env.action_space.dtype is not None else np.float32
+    if np.dtype(dtype).kind == "f":
+        dtype = np.float32  # continuous actions travel as float32, whatever the space says
     simulated = timing.mode == "simulated" and period > 0.0
     continue_chunk = simulated and timing.continue_chunk
 
@@ -187,7 +202,7 @@ def run_episode(env: Any, policy: Any, env_id: str, seed: int, timing: Timing,
 
     clock = time.perf_counter
     env_step = env.step
-    chunk = np.empty((0, *shape), dtype=np.float32)  # the chunk being executed...
+    chunk = np.empty((0, *shape), dtype=dtype)  # the chunk being executed...
     next_row = 0  # ...and the index of its next action
     previous: list[np.ndarray] = []  # continue_chunk: the older chunk's remainder, reversed
     delay_left = 0  # simulated: control steps still to pass before the new chunk starts
@@ -222,7 +237,7 @@ def run_episode(env: Any, policy: Any, env_id: str, seed: int, timing: Timing,
                 if simulated:
                     expected_delay = delay_left = delay_steps(latency)
                     previous = list(chunk[next_row:][::-1]) if continue_chunk else []
-                chunk, next_row = check_chunk(output, shape), 0
+                chunk, next_row = check_chunk(output, shape, dtype), 0
             if delay_left:  # the policy is still thinking: the robot does not wait
                 delay_left -= 1
                 during += 1

@@ -9,7 +9,8 @@
   user's own).
 
 The best value of each column is bold, with the direction right (reward and success:
-higher is better; latency and parameters: lower is better). Missing cells print "--".
+higher is better; latency and parameters: lower is better), unless the column has a single
+value or every value ties. Missing cells print "--".
 """
 
 from __future__ import annotations
@@ -53,7 +54,8 @@ class Table:
         column = self.columns[index]
         values = [row[index] for row in self.rows if isinstance(row[index], int | float)
                   and not math.isnan(row[index])]
-        if column.better is None or not values:
+        # nothing to win where a column has one value, or where every value ties
+        if column.better is None or len(set(values)) < 2:
             return None
         return max(values) if column.better == HIGHER else min(values)
 
@@ -210,7 +212,9 @@ def to_csv(table: Table) -> str:
     writer = csv.writer(buffer, lineterminator="\n")
     writer.writerow([c.title for c in table.columns])
     for row in table.rows:
-        writer.writerow(["" if value is None else value for value in row])
+        writer.writerow(["" if value is None else value if isinstance(value, str)
+                         else f"{value:.{column.digits}f}" for value, column in zip(
+                             row, table.columns, strict=True)])
     return buffer.getvalue()
 
 

@@ -19,7 +19,7 @@ def _floats(rows: Iterable[Mapping[str, str]], column: str) -> list[float]:
 
 def timing_label(row: Mapping[str, str]) -> str:
     """'' for the usual synchronous evaluation, else how the simulated latency was set."""
-    if row.get("timing_mode", "sync") == "sync":
+    if (row.get("timing_mode") or "sync") == "sync":
         return ""
     fixed = row.get("latency_ms_fixed", "")
     label = f"simulated {fixed} ms" if fixed else "simulated, measured latency"
@@ -34,6 +34,17 @@ def kwargs_label(row: Mapping[str, str]) -> str:
     except json.JSONDecodeError:
         return str(row.get("policy_kwargs"))
     return ", ".join(f"{key}={value}" for key, value in kwargs.items())
+
+
+def env_label(row: Mapping[str, str]) -> str:
+    """A row's gym.make arguments, but the task (tasks of one env pool into one entry)."""
+    try:
+        kwargs = json.loads(row.get("env_kwargs") or "{}")
+    except json.JSONDecodeError:
+        return str(row.get("env_kwargs"))
+    if not isinstance(kwargs, dict):
+        return str(kwargs)
+    return ", ".join(f"{key}={value}" for key, value in kwargs.items() if key != "task_id")
 
 
 def _median(rows: Iterable[Mapping[str, str]], column: str) -> float | None:
@@ -56,6 +67,9 @@ class Aggregate:
     timing: str  # "" for sync, else e.g. "simulated 100 ms"
     kwargs: str  # the policy overrides, e.g. "sampler=ddim, inference_steps=10"
     protocol: str  # the suite's evaluation protocol, where it has several; "" elsewhere
+    max_steps: str  # the step limit the run chose ("" for the env's own)
+    env_settings: str  # gym.make arguments of the run, e.g. "obs_mode=state" ("" for none)
+    checkpoint_digest: str
     episodes: int
     errors: int
     reward_mean: float
@@ -70,6 +84,7 @@ class Aggregate:
     steps_per_s: float | None
     wall_s: float
     policy_params: int | None
+    distinction: str = ""  # set by aggregate() where the label alone would be ambiguous
 
     @property
     def method(self) -> str:
@@ -79,6 +94,7 @@ class Aggregate:
         details += [self.kwargs] if self.kwargs else []
         if details:
             label += f" ({'; '.join(details)})"
+        label += self.distinction
         if self.timing:
             label += f" [{self.timing}]"
         if self.protocol:
@@ -97,15 +113,18 @@ class Aggregate:
 
 
 def aggregate(rows: list[Mapping[str, str]]) -> list[Aggregate]:
-    """One aggregate per (env, policy, checkpoint, overrides, timing, protocol), in
-    first-seen order; the tasks of an env of several tasks pool into one."""
+    """One aggregate per setting that changes results (env, policy, checkpoint and its
+    digest, policy overrides, env arguments, step limit, timing, protocol), in first-seen
+    order; the tasks of an env of several tasks pool into one."""
     groups: dict[tuple[str, ...], list[Mapping[str, str]]] = {}
     for row in rows:
         key = (row["env_id"], row["policy"], row["checkpoint"], kwargs_label(row),
-               timing_label(row), row.get("protocol") or "")
+               timing_label(row), row.get("protocol") or "", row.get("max_steps") or "",
+               env_label(row), row.get("checkpoint_digest") or "")
         groups.setdefault(key, []).append(row)
     result = []
-    for (env_id, policy, checkpoint, kwargs, timing, protocol), members in groups.items():
+    for (env_id, policy, checkpoint, kwargs, timing, protocol, max_steps, env_settings,
+         digest), members in groups.items():
         rewards = _floats(members, "cumulative_reward")
         successes = sum(int(row["success"]) for row in members)
         at_end = [int(row["success_at_end"]) for row in members if row.get("success_at_end")]
@@ -120,7 +139,8 @@ def aggregate(rows: list[Mapping[str, str]]) -> list[Aggregate]:
         mean, std = mean_std(rewards)
         result.append(Aggregate(
             env_id=env_id, policy=policy, checkpoint=checkpoint, kwargs=kwargs, timing=timing,
-            protocol=protocol, episodes=len(members),
+            protocol=protocol, max_steps=max_steps, env_settings=env_settings,
+            checkpoint_digest=digest, episodes=len(members),
             errors=sum(1 for row in members if row.get("error")),
             reward_mean=mean, reward_std=std, successes=successes,
             success_ci=wilson_interval(successes, len(members)),
@@ -131,7 +151,26 @@ def aggregate(rows: list[Mapping[str, str]]) -> list[Aggregate]:
             steps_per_s=steps / wall if wall > 0 else None, wall_s=wall,
             policy_params=int(params[0]) if params else None,
         ))
+    _distinguish(result)
     return result
+
+
+def _distinguish(aggregates: list[Aggregate]) -> None:
+    """Entries of one env whose labels would be the same (same policy, checkpoint name,
+    overrides, timing, protocol) but whose other settings differ get those settings added
+    to their labels: the step limit, the env's arguments, the checkpoint's digest."""
+    by_label: dict[tuple[str, str], list[Aggregate]] = {}
+    for agg in aggregates:
+        by_label.setdefault((agg.env_id, agg.method), []).append(agg)
+    for group in by_label.values():
+        if len(group) < 2:
+            continue
+        for name, show in (("max_steps", lambda v: f" [{v or 'full'} steps]"),
+                           ("env_settings", lambda v: f" {{{v or 'defaults'}}}"),
+                           ("checkpoint_digest", lambda v: f" #{v[:6] or 'none'}")):
+            if len({getattr(agg, name) for agg in group}) > 1:
+                for agg in group:
+                    agg.distinction += show(getattr(agg, name))
 
 
 def _ms(value: float | None) -> str:
@@ -141,13 +180,14 @@ def _ms(value: float | None) -> str:
 def summary_table(aggregates: list[Aggregate]) -> str:
     """A fixed-width text table for the terminal."""
     header = ["env", "policy", "episodes", "reward mean±std", "success [95% CI]",
-              "latency p50/p95/p99 ms", "steps/s", "wall s", "errors"]
+              "latency p50/p95/p99 ms", "steps/s", "episode s (sum)", "errors"]
     lines = [header]
     for agg in aggregates:
         low, high = agg.success_ci
         lines.append([
             agg.env_id, agg.method,
-            str(agg.episodes), f"{agg.reward_mean:.1f} ± {agg.reward_std:.1f}",
+            str(agg.episodes), (f"{agg.reward_mean:.1f} ± {agg.reward_std:.1f}"
+                                if agg.episodes > 1 else f"{agg.reward_mean:.1f}"),
             f"{agg.success_rate:.0%} [{low:.0%}, {high:.0%}]",
             f"{_ms(agg.latency_ms_p50)}/{_ms(agg.latency_ms_p95)}/{_ms(agg.latency_ms_p99)}",
             "--" if agg.steps_per_s is None else f"{agg.steps_per_s:.0f}",

@@ -63,6 +63,8 @@ TRAITS: dict[str, tuple[Any, str]] = {
                              "in the results"),
     "last_compute_s": (None, "a served policy: the server's own compute time of the last "
                              "infer, recorded beside the end-to-end latency"),
+    "close": (None, "close(): release what the policy holds (a connection, a device), "
+                    "called once when the run is done with it"),
 }
 
 
@@ -77,6 +79,7 @@ class PolicyTraits:
     check_spaces: Callable[[gym.Space, gym.Space, str], None] | None
     num_parameters: int | None
     served: bool  # whether last_compute_s is reported after each infer
+    close: Callable[[], None] | None  # None: nothing to release
 
 
 def traits_of(policy: Any) -> PolicyTraits:
@@ -96,6 +99,7 @@ def traits_of(policy: Any) -> PolicyTraits:
     if callable(count):
         count = count()
     check = trait("check_spaces")
+    close = trait("close")
     return PolicyTraits(
         required_obs=keys,
         env_kwargs=dict(trait("env_kwargs") or {}),
@@ -104,5 +108,6 @@ def traits_of(policy: Any) -> PolicyTraits:
         check_spaces=check if callable(check) else None,
         num_parameters=None if count is None else int(count),
         served=hasattr(policy, "last_compute_s"),
+        close=close if callable(close) else None,
     )
 

@@ -14,12 +14,14 @@ paths.
 from __future__ import annotations
 
 import importlib.util
+import logging
 import os
 from pathlib import Path
 from types import SimpleNamespace
 
-INSTALL_HINT = ("LIBERO is not installed: pip install 'reactvla-bench[libero]' "
-                "(or any distribution that provides `libero.libero`)")
+INSTALL_HINT = ("LIBERO is not installed: pip install -e '.[libero]' in a clone of "
+                "reactvla-bench (the extra reactvla-bench[libero]; or any distribution that "
+                "provides `libero.libero`)")
 CONFIG_KEYS = ("benchmark_root", "bddl_files", "init_states", "datasets", "assets")
 
 
@@ -74,11 +76,19 @@ def ensure_config(cache: Path | None = None) -> Path | None:
 _modules: SimpleNamespace | None = None
 
 
+def _no_macro_file_notes(record: logging.LogRecord) -> bool:
+    message = record.getMessage()
+    return not ("private macro file" in message or "setup_macros.py" in message)
+
+
 def libero() -> SimpleNamespace:
     """``benchmark``, ``OffScreenRenderEnv`` and ``get_libero_path``, imported once."""
     global _modules
     if _modules is None:
         ensure_config()
+        # robosuite warns at import that it has no private macro file (a file of its own
+        # settings we never need); three lines of noise before every LIBERO run.
+        logging.getLogger("robosuite_logs").addFilter(_no_macro_file_notes)
         try:
             from libero.libero import benchmark, get_libero_path
             from libero.libero.envs import OffScreenRenderEnv

@@ -13,6 +13,7 @@ next ``reset`` connects again, so a restarted server lets the run go on.
 from __future__ import annotations
 
 import os
+import sys
 from typing import Any
 
 import numpy as np
@@ -107,9 +108,13 @@ class RemotePolicy:
                 self._connection = None
 
     def __del__(self):
+        # At interpreter exit, closing would join websockets' I/O thread, which may never
+        # return then; the harness closes the policy itself when a run is done with it.
+        if sys.is_finalizing():
+            return
         try:
             self.close()
-        except Exception:  # noqa: BLE001 - interpreter shutdown
+        except Exception:  # noqa: BLE001
             pass
 
     # ----------------------------------------------------------------------- the protocol

@@ -8,6 +8,7 @@ from __future__ import annotations
 
 from pathlib import Path
 
+import gymnasium as gym
 import numpy as np
 
 from ..base import TaskSpec
@@ -65,9 +66,14 @@ class RandomPolicy:
         self._space = task.action_space
         episode_seed = task.seed if task.seed is not None else 0
         self._rng = np.random.default_rng([self.seed, episode_seed])
+        if not isinstance(self._space, gym.spaces.Box):  # discrete and other spaces
+            self._space.seed(int(self._rng.integers(2**31)))
 
     def infer(self, obs: dict) -> np.ndarray:
-        low, high = self._space.low, self._space.high
+        space = self._space
+        if not isinstance(space, gym.spaces.Box):
+            return np.stack([np.asarray(space.sample()) for _ in range(self.chunk)])
+        low, high = space.low, space.high
         return self._rng.uniform(low, high, size=(self.chunk, *low.shape)).astype(np.float32)
 
 
