@@ -236,12 +236,15 @@ def load(paths: Sequence[str | Path]) -> list[Aggregate]:
 # ---------------------------------------------------------------------------------- plot
 
 def plot(aggs: Sequence[Aggregate], path: str | Path) -> None:
-    """Success (a panel per suite whose metric is success) or reward (a panel per env)
-    against latency per method, on a log latency axis: the paper's Fig. 1."""
+    """Success (a panel per suite whose metric is success, on a 0 to 100 % axis) or reward
+    (a panel per env) against latency per method, on a log latency axis: the paper's
+    Fig. 1. Panels fill a grid of up to three columns; each method has its own colour and
+    marker."""
     import matplotlib
 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
+    from matplotlib.ticker import LogLocator, NullFormatter
 
     success_panels = {env_id: f"{layout.title or layout.name} success (%)"
                       for layout in layouts().values() if layout.metric == "success"
@@ -259,20 +262,39 @@ def plot(aggs: Sequence[Aggregate], path: str | Path) -> None:
     if not panels:
         raise ValueError("no rows with latency to plot")
     methods = list(dict.fromkeys(method for points in panels.values() for method, *_ in points))
-    colours = {method: f"C{i % 10}" for i, method in enumerate(methods)}
-    figure, axes = plt.subplots(1, len(panels), figsize=(5 * len(panels), 4), squeeze=False)
-    for axis, (title, points) in zip(axes[0], sorted(panels.items()), strict=True):
+    # a colour and a marker of its own for each method (20 colours, then the markers vary)
+    palette = [f"C{i}" for i in range(10)] + [plt.cm.tab20(i) for i in range(1, 20, 2)]
+    markers = "osD^vP*Xph<>"
+    style = {method: (palette[i % len(palette)], markers[(i // 10 + i) % len(markers)])
+             for i, method in enumerate(methods)}
+    columns = min(3, len(panels))
+    rows = math.ceil(len(panels) / columns)
+    figure, axes = plt.subplots(rows, columns, figsize=(5 * columns, 4 * rows), squeeze=False)
+    flat = list(axes.ravel())
+    for axis, (title, points) in zip(flat, sorted(panels.items()), strict=False):
         for method, latency, value in points:
-            axis.scatter(latency, value, s=60, color=colours[method], label=method)
+            colour, marker = style[method]
+            axis.scatter(latency, value, s=60, color=colour, marker=marker, label=method)
         axis.set_xscale("log")
+        latencies = [latency for _, latency, _ in points if latency > 0]
+        if latencies:  # whole decades at both ends: labelled ticks on every panel
+            axis.set_xlim(10 ** math.floor(math.log10(min(latencies)) - 0.05),
+                          10 ** math.ceil(math.log10(max(latencies)) + 0.05))
+        axis.xaxis.set_major_locator(LogLocator(numticks=6))  # readable, never crowded
+        axis.xaxis.set_minor_formatter(NullFormatter())
         axis.set_xlabel("inference latency (ms, log scale)")
         axis.set_ylabel(title)
+        if title.endswith("success (%)"):
+            axis.set_ylim(-3, 103)  # a rate: the whole 0 to 100 % axis
         axis.grid(True, alpha=0.3)
+    for axis in flat[len(panels):]:
+        axis.set_visible(False)
     # one legend for all panels, below them: long method names never squeeze the axes
-    handles = {label: handle for axis in axes[0]
+    handles = {label: handle for axis in flat
                for handle, label in zip(*axis.get_legend_handles_labels(), strict=True)}
     figure.legend(handles.values(), handles.keys(), loc="lower center", fontsize=8,
                   ncol=min(2, len(handles)), frameon=False)
-    figure.tight_layout(rect=(0, 0.06 * math.ceil(len(handles) / 2), 1, 1))
+    legend_rows = math.ceil(len(handles) / 2)
+    figure.tight_layout(rect=(0, min(0.5, 0.06 * legend_rows / rows), 1, 1))
     figure.savefig(path, dpi=120)
     plt.close(figure)
