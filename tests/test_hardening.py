@@ -22,7 +22,7 @@ import numpy as np
 import pytest
 from servers import serve_in_subprocess, stop
 from test_run_cli import cli, cli_env, command, default_sigint, wait_for_rows
-from websockets.exceptions import ConnectionClosed
+from websockets.exceptions import ConnectionClosed, InvalidHandshake
 from websockets.sync.client import connect
 
 from reactvla_bench.evaluate import RunConfig, evaluate
@@ -93,20 +93,19 @@ def test_1_unauthenticated_frames_cannot_blow_up_the_servers_memory():
 
 def test_2_running_out_of_file_descriptors_is_logged_and_survived(tmp_path):
     log = tmp_path / "server.log"
-
-    def few_descriptors():
-        resource.setrlimit(resource.RLIMIT_NOFILE, (24, 24))
-
     path = os.pathsep.join([str(HERE), os.environ.get("PYTHONPATH", "")])
     with open(log, "w") as stderr:
         process = subprocess.Popen(
             [sys.executable, "-m", "reactvla_bench.cli", "serve", "--policy", "hold",
              "--port", "0"], stdout=subprocess.PIPE, stderr=stderr, text=True,
-            env={**os.environ, "PYTHONPATH": path}, preexec_fn=few_descriptors)
+            env={**os.environ, "PYTHONPATH": path})
     try:
         line = process.stdout.readline()
         assert line.startswith("serving "), log.read_text()
         port = int(line.split(" on ")[1].split()[0].rsplit(":", 1)[1])
+        # Room for four more descriptors than the serving process holds now.
+        held = len(os.listdir(f"/proc/{process.pid}/fd"))
+        resource.prlimit(process.pid, resource.RLIMIT_NOFILE, (held + 4, held + 4))
         sockets = []
         for _ in range(40):  # silent clients: each holds one of the server's descriptors
             sockets.append(socket.create_connection(("127.0.0.1", port), timeout=10))
@@ -123,7 +122,7 @@ def test_2_running_out_of_file_descriptors_is_logged_and_survived(tmp_path):
                 with connect(f"ws://127.0.0.1:{port}", open_timeout=5) as connection:
                     assert hello(connection)["type"] == "hello"
                 break
-            except (OSError, TimeoutError, ConnectionClosed):
+            except (OSError, TimeoutError, ConnectionClosed, InvalidHandshake):
                 assert time.monotonic() < deadline, log.read_text()
                 time.sleep(0.5)
     finally:
