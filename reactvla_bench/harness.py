@@ -175,7 +175,7 @@ def run_episode(env: Any, policy: Any, env_id: str, seed: int, timing: Timing,
     dtype = env.action_space.dtype if env.action_space.dtype is not None else np.float32
     if np.dtype(dtype).kind == "f":
         dtype = np.float32  # continuous actions travel as float32, whatever the space says
-    simulated = timing.mode == "simulated" and period > 0.0
+    simulated = timing.simulated and period > 0.0
     continue_chunk = simulated and timing.continue_chunk
 
     def delay_steps(latency_s: float) -> int:

@@ -177,8 +177,10 @@ class Suite:
         if settings.max_steps is not None:
             return settings.max_steps
         given = self._given_step_limit(settings)
-        if given is not None:
-            return given
+        return given if given is not None else self.default_step_limit(settings)
+
+    def default_step_limit(self, settings: PlanSettings) -> int | None:
+        """The step limit when the run sets none: the env's registered one."""
         try:
             return gym.spec(settings.env_id).max_episode_steps
         except gym.error.Error:

@@ -278,11 +278,7 @@ class PolicyServer:
     def _serve(self, connection: ServerConnection, policy: Any) -> None:
         traits = traits_of(policy)
         while True:
-            frame = connection.recv()
-            if len(frame) > self.max_frame_bytes:
-                self._reply_error(connection, f"frame of {len(frame)} bytes is over the "
-                                              f"server's limit of {self.max_frame_bytes}")
-                continue
+            frame = connection.recv()  # websockets closes on a frame over the limit
             try:
                 message = decode(frame)
                 reply = self._answer(policy, traits, message)

@@ -75,12 +75,7 @@ class LiberoSuite(Suite):
             return settings.episodes
         return self.protocol(settings).episodes_per_task
 
-    def step_limit(self, settings: PlanSettings) -> int:
-        if settings.max_steps is not None:
-            return settings.max_steps
-        given = self._given_step_limit(settings)
-        if given is not None:
-            return given
+    def default_step_limit(self, settings: PlanSettings) -> int:
         return self.protocol(settings).max_steps[SUITES[settings.env_id]]
 
     def step_limit_kwargs(self, max_steps: int) -> dict[str, Any]:
