@@ -149,12 +149,13 @@ class Player:
             env = self._env_for(episode)
         except SetupError as error:  # another task's env: this episode fails, not the run
             return make_row(self.plan, episode, EpisodeOutcome(error=f"setup: {error}"),
-                            self.traits.num_parameters)
+                            self.traits.num_parameters, self.traits.reference)
         recorder = recorder_for(config, env, episode)
         outcome = run_episode(env, self.policy, config.env_id, episode.seed, config.timing,
                               recorder, episode.reset_options, hold=self.plan.suite.hold_action,
                               traits=self.traits, step_cap=episode.step_limit)
-        return make_row(self.plan, episode, outcome, self.traits.num_parameters)
+        return make_row(self.plan, episode, outcome, self.traits.num_parameters,
+                        self.traits.reference)
 
     def close(self) -> None:
         """Close the env, then release the policy (its ``close`` trait)."""

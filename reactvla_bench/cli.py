@@ -266,14 +266,16 @@ def _interrupt(signum, frame):
 
 def cmd_leaderboard(args: argparse.Namespace) -> int:
     from . import leaderboard
+    from .summary import aggregate
 
     for path in args.results:
         if not Path(path).is_file():
             raise UsageError(f"result file {path!r} does not exist")
     try:
-        aggregates = leaderboard.load(args.results)
+        rows = leaderboard.read(args.results)
     except ValueError as error:  # results.ResultsFileError: one line naming the file
         raise UsageError(str(error)) from None
+    aggregates = aggregate(rows)
     if not aggregates:
         raise UsageError("the result files hold no episodes")
     if args.plot:
@@ -281,7 +283,14 @@ def cmd_leaderboard(args: argparse.Namespace) -> int:
     if args.out and Path(args.out).suffix.lower() in (".png", ".pdf", ".svg", ".jpg"):
         raise UsageError(f"--out writes the table ({', '.join(leaderboard.FORMATS)}); "
                          f"for a figure give --plot {args.out}")
-    text = leaderboard.render(leaderboard.tables_for(aggregates, args.table), args.format)
+    tables = leaderboard.tables_for(aggregates, args.table)
+    if args.format == "html":  # a page: the tables, the plot inlined, the provenance
+        text = leaderboard.html_page(
+            tables, title="Leaderboard: " + ", ".join(Path(p).stem for p in args.results),
+            plot=_page_plot(leaderboard, aggregates),
+            provenance=leaderboard.provenance_lines(rows, args.results))
+    else:
+        text = leaderboard.render(tables, args.format)
     if args.out:
         Path(args.out).parent.mkdir(parents=True, exist_ok=True)
         Path(args.out).write_text(text)
@@ -295,6 +304,17 @@ def cmd_leaderboard(args: argparse.Namespace) -> int:
             raise UsageError(str(error)) from None
         print(f"wrote {args.plot}")
     return 0
+
+
+def _page_plot(leaderboard, aggregates) -> bytes | None:
+    """The page's plot, where matplotlib is installed and some result has a latency."""
+    try:
+        return leaderboard.plot_png(aggregates)
+    except ImportError:
+        print("note: the page has no plot: pip install -e '.[plot]' for one", file=sys.stderr)
+    except ValueError:  # no latency anywhere: nothing to plot
+        pass
+    return None
 
 
 def cmd_serve(args: argparse.Namespace) -> int:
@@ -587,7 +607,9 @@ def build_parser() -> argparse.ArgumentParser:
 
     board = commands.add_parser("leaderboard", help="tables and plots from result CSVs")
     board.add_argument("results", nargs="+", help="result CSVs of reactvla-bench run")
-    board.add_argument("--format", choices=["md", "latex", "html", "csv"], default="md")
+    board.add_argument("--format", choices=["md", "latex", "html", "csv"], default="md",
+                       help="html: a self-contained page with sortable columns, intervals, "
+                            "the plot and the provenance")
     board.add_argument("--table", choices=table_names(), default="auto",
                        help="layout: a suite's table, runs (every result), or auto (by the "
                             "envs in the results)")

@@ -85,8 +85,9 @@ def episode_fields(config: RunConfig, index: int) -> dict[str, Any]:
 
 
 def make_row(plan: Plan, episode: Episode, outcome: EpisodeOutcome,
-             policy_params: int | None) -> dict[str, Any]:
-    """The result row of ``episode`` (results.COLUMNS)."""
+             policy_params: int | None, reference: bool | None = None) -> dict[str, Any]:
+    """The result row of ``episode`` (results.COLUMNS); ``reference``: the policy's trait
+    (None where the policy is not known, as for a crashed worker's row)."""
     config = plan.config
     warmup = config.timing.warmup_calls
     latency = percentiles_ms(outcome.latencies_s, warmup)
@@ -115,6 +116,7 @@ def make_row(plan: Plan, episode: Episode, outcome: EpisodeOutcome,
         "amortized_latency_ms": 1000.0 * sum(outcome.latencies_s) / steps,
         "warmup_calls": config.timing.warmup_calls,
         "policy_params": policy_params,
+        "reference": reference,
         "server_ms_mean": server["mean"],
         "transport_ms_mean": transport["mean"],
         **provenance(config.device),

@@ -7,6 +7,7 @@ simulation state after each step, which rendering does not touch.
 
 from __future__ import annotations
 
+from functools import cache
 from pathlib import Path
 from typing import Any
 
@@ -14,23 +15,50 @@ import numpy as np
 
 from .suites import Episode
 
-BAR_HEIGHT = 6  # pixels of each overlay bar
+BAR_HEIGHT = 14  # pixels of each labelled bar
+REWARD_COLOUR = (40, 200, 60)
+TIME_COLOUR = (120, 130, 140)
 
 
-def overlay_bars(frame: np.ndarray, reward_fraction: float, time_fraction: float) -> np.ndarray:
-    """Draw the step reward (green, top bar) and elapsed episode time (grey, second bar)."""
-    frame = frame.copy()
-    width = frame.shape[1]
-    frame[:BAR_HEIGHT] = (frame[:BAR_HEIGHT] * 0.4).astype(np.uint8)
-    frame[:BAR_HEIGHT, : int(width * min(max(reward_fraction, 0.0), 1.0))] = (40, 200, 60)
-    band = slice(BAR_HEIGHT, 2 * BAR_HEIGHT)
-    frame[band] = (frame[band] * 0.4).astype(np.uint8)
-    frame[band, : int(width * min(max(time_fraction, 0.0), 1.0))] = (200, 200, 200)
+@cache
+def _font(size: int):
+    from PIL import ImageFont
+
+    try:
+        return ImageFont.load_default(size=size)  # Pillow's own scalable font (FreeType)
+    except (TypeError, OSError, ImportError):  # an old Pillow, or one without FreeType
+        return ImageFont.load_default()
+
+
+def overlay_bars(frame: np.ndarray, reward: float, max_reward: float, step: int,
+                 horizon: int) -> np.ndarray:
+    """Two labelled bars over the top of ``frame``: the step's reward against the task's
+    maximum (green, "reward 3/5") and the steps played against the horizon (grey,
+    "step 120/1000"). The rest of the frame is untouched."""
+    from PIL import Image, ImageDraw
+
+    frame = np.array(frame[..., :3], dtype=np.uint8)  # a copy: the caller's frame stays
+    band = frame[:2 * BAR_HEIGHT]  # drawn apart, so no glyph reaches below the bars
+    image = Image.fromarray(band)
+    draw = ImageDraw.Draw(image, "RGBA")
+    width = image.width
+    bars = ((reward / max_reward if max_reward else 0.0, REWARD_COLOUR,
+             f"reward {reward:g}/{max_reward:g}"),
+            (step / horizon if horizon else 0.0, TIME_COLOUR, f"step {step}/{horizon}"))
+    for index, (fraction, colour, label) in enumerate(bars):
+        top, bottom = index * BAR_HEIGHT, (index + 1) * BAR_HEIGHT - 1
+        draw.rectangle((0, top, width - 1, bottom), fill=(0, 0, 0, 160))
+        filled = int(width * min(max(fraction, 0.0), 1.0))
+        if filled:
+            draw.rectangle((0, top, filled - 1, bottom), fill=(*colour, 255))
+        draw.text((3, top + 1), label, fill=(255, 255, 255), font=_font(BAR_HEIGHT - 3),
+                  stroke_width=1, stroke_fill=(0, 0, 0))
+    frame[:2 * BAR_HEIGHT] = np.asarray(image)[:band.shape[0]]
     return frame
 
 
 class VideoRecorder:
-    """An MP4 of ``env.render()`` at the control rate, with reward and time bars."""
+    """An MP4 of ``env.render()`` at the control rate, with labelled reward and time bars."""
 
     def __init__(self, env: Any, path: Path, horizon: int | None = None):
         import imageio.v2 as imageio
@@ -46,7 +74,8 @@ class VideoRecorder:
         self.horizon = horizon or (env.spec.max_episode_steps if env.spec else None) or 1
 
     def on_reset(self, obs: dict, info: dict) -> None:
-        self.writer.append_data(overlay_bars(self.env.render(), 0.0, 0.0))
+        self.writer.append_data(overlay_bars(self.env.render(), 0.0, self.max_reward, 0,
+                                             self.horizon))
 
     def on_infer(self, step: int, latency_s: float) -> None:
         pass
@@ -54,8 +83,8 @@ class VideoRecorder:
     def on_step(self, step: int, obs: dict, action: np.ndarray, reward: float,
                 info: dict) -> None:
         frame = self.env.render()
-        self.writer.append_data(overlay_bars(frame, reward / self.max_reward,
-                                             step / self.horizon))
+        self.writer.append_data(overlay_bars(frame, reward, self.max_reward, step,
+                                             self.horizon))
 
     def close(self) -> None:
         self.writer.close()

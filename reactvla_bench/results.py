@@ -43,6 +43,7 @@ SETTINGS = [
     "success_at_end",  # info["is_success"] at the episode's last step
     "server_ms_mean",  # a served policy: the server's own compute time per call
     "transport_ms_mean",  # a served policy: end-to-end latency less server time, per call
+    "reference",  # 1: the policy is a reference point (hold, random...), not a method
 ]
 PROVENANCE = [
     "package_version", "git_commit", "mujoco_version", "torch_version", "python_version",
@@ -128,7 +129,7 @@ NUMERIC = {"episode", "seed", "cumulative_reward", "max_reward", "success", "ste
            "latency_ms_p95", "latency_ms_p99", "env_step_ms_mean", "wall_s", "latency_ms_fixed",
            "steps_during_inference", "amortized_latency_ms", "warmup_calls", "policy_params",
            "max_steps", "task_id", "init_state_id", "success_at_end", "server_ms_mean",
-           "transport_ms_mean"}
+           "transport_ms_mean", "reference"}
 REQUIRED = ("env_id", "policy", "seed", "cumulative_reward", "success", "steps")
 
 

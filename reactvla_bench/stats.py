@@ -34,3 +34,38 @@ def mean_std(values: Sequence[float]) -> tuple[float, float]:
     if array.size == 0:
         return (math.nan, math.nan)
     return (float(array.mean()), float(array.std(ddof=1)) if array.size > 1 else 0.0)
+
+
+# Student's t 97.5 % quantiles for 1 to 30 degrees of freedom (any table of the t
+# distribution, e.g. NIST/SEMATECH e-Handbook 1.3.6.7.2); beyond 30, the Cornish-Fisher
+# expansion below is good to 1e-4.
+_T975 = (12.706, 4.303, 3.182, 2.776, 2.571, 2.447, 2.365, 2.306, 2.262, 2.228, 2.201, 2.179,
+         2.160, 2.145, 2.131, 2.120, 2.110, 2.101, 2.093, 2.086, 2.080, 2.074, 2.069, 2.064,
+         2.060, 2.056, 2.052, 2.048, 2.045, 2.042)
+Z975 = 1.959964  # the standard normal's 97.5 % quantile
+
+
+def t_quantile_975(df: int) -> float:
+    """Student's t 97.5 % quantile: the table above, then the Cornish-Fisher expansion of t
+    in the normal quantile (Abramowitz & Stegun 26.7.5)."""
+    if df < 1:
+        raise ValueError(f"degrees of freedom must be at least 1, got {df}")
+    if df <= len(_T975):
+        return _T975[df - 1]
+    z = Z975
+    g1 = (z ** 3 + z) / 4
+    g2 = (5 * z ** 5 + 16 * z ** 3 + 3 * z) / 96
+    g3 = (3 * z ** 7 + 19 * z ** 5 + 17 * z ** 3 - 15 * z) / 384
+    return z + g1 / df + g2 / df ** 2 + g3 / df ** 3
+
+
+def mean_interval(values: Sequence[float]) -> tuple[float, float, float] | None:
+    """Mean and its 95 % Student t interval; one value has no interval (low = high = it)."""
+    array = np.asarray(values, dtype=float)
+    if array.size == 0:
+        return None
+    mean = float(array.mean())
+    if array.size == 1:
+        return (mean, mean, mean)
+    half = t_quantile_975(array.size - 1) * float(array.std(ddof=1)) / math.sqrt(array.size)
+    return (mean, mean - half, mean + half)

@@ -47,6 +47,20 @@ def env_label(row: Mapping[str, str]) -> str:
     return ", ".join(f"{key}={value}" for key, value in kwargs.items() if key != "task_id")
 
 
+# The built-in reference policies, for rows written before the ``reference`` column existed.
+BUILTIN_REFERENCES = frozenset({"hold", "random", "scripted", "replay"})
+
+
+def is_reference(policy: str, rows: Iterable[Mapping[str, str]]) -> bool:
+    """Whether a policy's rows come from a reference point rather than a method: the rows'
+    ``reference`` column (the policy's trait), or, in files older than it, the name of a
+    built-in reference."""
+    marks = [row.get("reference") or "" for row in rows]
+    if any(marks):
+        return "1" in marks
+    return policy in BUILTIN_REFERENCES
+
+
 def _median(rows: Iterable[Mapping[str, str]], column: str) -> float | None:
     values = _floats(rows, column)
     return statistics.median(values) if values else None
@@ -84,6 +98,9 @@ class Aggregate:
     steps_per_s: float | None
     wall_s: float
     policy_params: int | None
+    rewards: tuple[float, ...] = ()  # each episode's cumulative reward
+    episode_latency_ms: tuple[float, ...] = ()  # each episode's mean latency
+    reference: bool = False  # a reference point (hold, random...), not a method
     distinction: str = ""  # set by aggregate() where the label alone would be ambiguous
 
     @property
@@ -150,6 +167,8 @@ def aggregate(rows: list[Mapping[str, str]]) -> list[Aggregate]:
             latency_ms_p99=_median(members, "latency_ms_p99"),
             steps_per_s=steps / wall if wall > 0 else None, wall_s=wall,
             policy_params=int(params[0]) if params else None,
+            rewards=tuple(rewards), episode_latency_ms=tuple(means),
+            reference=is_reference(policy, members),
         ))
     _distinguish(result)
     return result

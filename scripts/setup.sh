@@ -3,8 +3,8 @@
 # needs to render headless on the CPU, the package with its test dependencies, and the
 # separate LeRobot environment (scripts/lerobot_env.sh) the LeRobot adapter is served from.
 # Usage: bash scripts/setup.sh [--eval-only]   (from the repository root; sudo when not root)
-#   --eval-only: what evaluating needs, without the test-only parts (texlive, the 8 GB
-#   LeRobot environment); the full setup is what the test suite needs.
+#   --eval-only: what evaluating needs, without the test-only parts (texlive, Chromium, the
+#   8 GB LeRobot environment); the full setup is what the test suite needs.
 set -euo pipefail
 EVAL_ONLY=0
 if [ "${1:-}" = "--eval-only" ]; then EVAL_ONLY=1; fi
@@ -18,10 +18,11 @@ $SUDO apt-get update -qq
 # rasteriser; libgl1/libgles2: the GL entry points PyOpenGL loads.
 $SUDO apt-get install -y -qq --no-install-recommends \
   libegl1 libegl-mesa0 libgl1 libgl1-mesa-dri libgles2 >/dev/null
-# pdflatex with booktabs: the test suite compiles the LaTeX leaderboards.
+# Test-only: pdflatex with booktabs (the suite compiles the LaTeX leaderboards) and Debian's
+# Chromium, which Playwright drives to test the HTML leaderboard page.
 if [ "$EVAL_ONLY" = 0 ]; then
   $SUDO apt-get install -y -qq --no-install-recommends \
-    texlive-latex-base texlive-latex-recommended >/dev/null
+    texlive-latex-base texlive-latex-recommended chromium >/dev/null
 fi
 
 python -m pip install --quiet --upgrade pip

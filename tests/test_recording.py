@@ -41,3 +41,22 @@ def test_rerun_recording_has_every_stream(tmp_path):
         assert entity in entities, sorted(entities)
     rows = sum(chunk.num_rows for chunk in chunks if str(chunk.entity_path) == "/robot/action")
     assert rows == 20
+
+
+def test_video_bars_are_filled_to_their_fraction_and_labelled():
+    import numpy as np
+
+    from reactvla_bench.recording import BAR_HEIGHT, REWARD_COLOUR, TIME_COLOUR, overlay_bars
+
+    frame = np.full((96, 300, 3), 90, np.uint8)
+    out = overlay_bars(frame, reward=4.0, max_reward=5.0, step=150, horizon=200)
+    assert out.shape == frame.shape
+    assert np.array_equal(out[2 * BAR_HEIGHT:], frame[2 * BAR_HEIGHT:])
+    # right of the labels: reward 4/5 fills 240 of 300 columns, steps 150/200 fill 225;
+    # the rest of each bar is darkened
+    reward_bar, time_bar = out[:BAR_HEIGHT, 150:], out[BAR_HEIGHT:2 * BAR_HEIGHT, 150:]
+    assert (reward_bar[:, :90] == REWARD_COLOUR).all() and (reward_bar[:, 90:] < 60).all()
+    assert (time_bar[:, :75] == TIME_COLOUR).all() and (time_bar[:, 75:] < 60).all()
+    # each bar carries a white label
+    for band in (out[:BAR_HEIGHT], out[BAR_HEIGHT:2 * BAR_HEIGHT]):
+        assert (band.min(axis=-1) > 230).sum() > 20

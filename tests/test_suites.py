@@ -188,7 +188,7 @@ def test_results_of_the_previous_version_resume_unchanged(tmp_path):
     for settings in runs:
         evaluate(RunConfig(out=str(fresh), **settings))
     volatile = TIMING_COLUMNS | {"git_commit", "host", "package_version", "torch_version",
-                                 "python_version", "mujoco_version"}
+                                 "python_version", "mujoco_version"} | ADDED_SINCE
     new = read_rows(fresh)
     assert len(new) == len(old) == 9
     for before, after in zip(old, new, strict=True):
@@ -197,6 +197,9 @@ def test_results_of_the_previous_version_resume_unchanged(tmp_path):
                 assert after[column] == before[column], (column, before["seed"])
 
 
-def test_the_previous_file_has_this_versions_columns():
+ADDED_SINCE = {"reference"}  # columns this version writes that the previous one did not
+
+
+def test_the_previous_file_has_this_versions_columns_but_the_added_ones():
     with open(PREVIOUS, newline="") as handle:
-        assert next(csv.reader(handle)) == COLUMNS
+        assert next(csv.reader(handle)) == [c for c in COLUMNS if c not in ADDED_SINCE]

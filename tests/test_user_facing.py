@@ -102,7 +102,10 @@ def test_two_configurations_in_one_file_are_two_entries(tmp_path):
     out = tmp_path / "r.csv"
     assert cli(*BASE, "--episodes", "2", "--max-steps", "300", "--out", str(out)).returncode == 0
     assert cli(*BASE, "--episodes", "1", "--max-steps", "50", "--out", str(out)).returncode == 0
+    # scripted declares the reference trait: its rows say so, and the leaderboard marks it
+    assert {row["reference"] for row in ResultsFile(out).rows()} == {"1"}
     aggs = leaderboard.load([out])
+    assert all(a.reference for a in aggs)
     assert sorted((a.method, a.episodes) for a in aggs) == [
         ("scripted [300 steps]", 2), ("scripted [50 steps]", 1)]
     results = ResultsFile(tmp_path / "kw.csv")

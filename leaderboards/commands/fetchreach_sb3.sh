@@ -9,4 +9,4 @@ out=leaderboards/fetchreach_sb3.csv
 reactvla-bench run --policy sb3 --checkpoint ck/fetchreach-sac-her --env FetchReach-v4 \
   --episodes 100 --out $out
 reactvla-bench run --policy random --env FetchReach-v4 --episodes 100 --out $out
-reactvla-bench leaderboard $out --format md --out leaderboards/fetchreach_sb3.md
+bash leaderboards/commands/tables.sh  # the tables, pages and plots

@@ -13,4 +13,4 @@ out=leaderboards/libero_smoke.csv
 reactvla-bench run --policy random --env LIBERO-Spatial-v0 --episodes 1 --out $out
 reactvla-bench run --policy reactvla --checkpoint ck/libero/reactvla-small-untrained \
   --env LIBERO-Spatial-v0 --task-ids 0,1 --episodes 2 --out $out
-reactvla-bench leaderboard $out --table libero --format md --out leaderboards/libero_smoke.md
+bash leaderboards/commands/tables.sh  # the tables, pages and plots

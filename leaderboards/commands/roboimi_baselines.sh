@@ -25,8 +25,4 @@ for task in ${TASKS:-Transfer PegSocket}; do
     fi
   done
 done
-tables="leaderboards/roboimi_reactvla_small.csv $out"
-reactvla-bench leaderboard $tables --table roboimi --format md \
-  --out leaderboards/roboimi_reproduction.md --plot leaderboards/roboimi_reproduction.png
-reactvla-bench leaderboard $tables --table runs --format md \
-  --out leaderboards/roboimi_reproduction_runs.md
+bash leaderboards/commands/tables.sh  # the tables, pages and plots

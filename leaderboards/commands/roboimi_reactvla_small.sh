@@ -18,7 +18,4 @@ for task in ${TASKS:-Transfer PegSocket}; do
   reactvla-bench run --policy hold --env "$env" --episodes 20 --seed 1000 --workers 2 \
     --out leaderboards/roboimi_reactvla_small.csv
 done
-reactvla-bench leaderboard leaderboards/roboimi_reference.csv leaderboards/roboimi_reactvla_*.csv \
-  --table roboimi --format md --out leaderboards/roboimi_reactvla.md
-reactvla-bench leaderboard leaderboards/roboimi_reactvla_*.csv --table runs --format md \
-  --out leaderboards/roboimi_reactvla_runs.md
+bash leaderboards/commands/tables.sh  # the tables, pages and plots

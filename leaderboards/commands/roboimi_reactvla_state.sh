@@ -15,5 +15,4 @@ for task in Transfer PegSocket; do
   reactvla-bench run --policy reactvla --checkpoint "ck/$task/reactvla-state" --env "$env" \
     --episodes 20 --seed 1000 --workers 2 --out leaderboards/roboimi_reactvla_state.csv
 done
-reactvla-bench leaderboard leaderboards/roboimi_reference.csv leaderboards/roboimi_reactvla_*.csv \
-  --table roboimi --format md --out leaderboards/roboimi_reactvla.md
+bash leaderboards/commands/tables.sh  # the tables, pages and plots

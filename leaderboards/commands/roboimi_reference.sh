@@ -9,7 +9,4 @@ for env in RoboIMI-PegSocket-v0 RoboIMI-Transfer-v0; do
       --out "$out"
   done
 done
-reactvla-bench leaderboard "$out" --table roboimi --format md --out leaderboards/roboimi_reference.md
-reactvla-bench leaderboard "$out" --table roboimi --format latex --out leaderboards/roboimi_reference.tex
-reactvla-bench leaderboard "$out" --table roboimi --format html --out leaderboards/roboimi_reference.html \
-  --plot leaderboards/roboimi_reference.png
+bash leaderboards/commands/tables.sh  # the tables, pages and plots

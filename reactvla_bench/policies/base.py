@@ -65,6 +65,8 @@ TRAITS: dict[str, tuple[Any, str]] = {
                              "infer, recorded beside the end-to-end latency"),
     "close": (None, "close(): release what the policy holds (a connection, a device), "
                     "called once when the run is done with it"),
+    "reference": (False, "True: a reference point (hold, random, scripted, replay), not a "
+                         "method; leaderboards mark it and compare only the methods"),
 }
 
 
@@ -80,6 +82,7 @@ class PolicyTraits:
     num_parameters: int | None
     served: bool  # whether last_compute_s is reported after each infer
     close: Callable[[], None] | None  # None: nothing to release
+    reference: bool = False  # a reference point, not a method
 
 
 def traits_of(policy: Any) -> PolicyTraits:
@@ -109,5 +112,6 @@ def traits_of(policy: Any) -> PolicyTraits:
         num_parameters=None if count is None else int(count),
         served=hasattr(policy, "last_compute_s"),
         close=close if callable(close) else None,
+        reference=bool(trait("reference")),
     )
 

@@ -27,6 +27,7 @@ class ScriptedPolicy:
     so a chunk that spans a boundary uses the slightly older observation.
     """
 
+    reference = True  # a reference point for the leaderboards, not a method
     required_obs = ("state", "env_state")
 
     def __init__(self, checkpoint: str | None = None, chunk: int = 1):
@@ -52,6 +53,7 @@ class ScriptedPolicy:
 class RandomPolicy:
     """Uniform random actions over the action space, seeded by the episode's seed."""
 
+    reference = True  # a reference point for the leaderboards, not a method
     required_obs = ("state",)
     raw_obs = True  # it never reads the observation, so any env will do
 
@@ -82,6 +84,7 @@ class HoldPolicy:
     policy, which makes the harness's own overhead measurable. Where the state is not in
     the action layout (delta-pose envs), it sends the zero action."""
 
+    reference = True  # a reference point for the leaderboards, not a method
     required_obs = ("state",)
 
     def __init__(self, checkpoint: str | None = None):
@@ -108,6 +111,7 @@ class ReplayPolicy:
     demo the last action is repeated.
     """
 
+    reference = True  # a reference point for the leaderboards, not a method
     required_obs = ("state",)
 
     def __init__(self, checkpoint: str | None = None):

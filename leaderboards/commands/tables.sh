@@ -1,0 +1,25 @@
+#!/usr/bin/env bash
+# Every committed table, page and plot, made again from the committed result CSVs (no run,
+# no training). The other scripts here end by calling it. Run from the repository root.
+set -euo pipefail
+board() { reactvla-bench leaderboard "$@" >/dev/null; }
+cd leaderboards
+board fetchreach_sb3.csv --format md --out fetchreach_sb3.md
+board libero_smoke.csv --table libero --format md --out libero_smoke.md
+board roboimi_reference.csv --table roboimi --format md --out roboimi_reference.md
+board roboimi_reference.csv --table roboimi --format latex --out roboimi_reference.tex
+board roboimi_reference.csv --table roboimi --format html --out roboimi_reference.html \
+  --plot roboimi_reference.png
+board roboimi_reference.csv roboimi_reactvla_*.csv --table roboimi --format md \
+  --out roboimi_reactvla.md
+board roboimi_reactvla_*.csv --table runs --format md --out roboimi_reactvla_runs.md
+# the reproduction: ReactVLA, ACT and Diffusion Policy on the same demos and budget, beside
+# the reference points
+reproduction="roboimi_reactvla_small.csv roboimi_baselines.csv roboimi_reference.csv"
+for format in md latex html; do
+  board $reproduction --table roboimi --format $format \
+    --out roboimi_reproduction.${format/latex/tex}
+done
+board $reproduction --table roboimi --plot roboimi_reproduction.png
+board roboimi_reactvla_small.csv roboimi_baselines.csv --table runs --format md \
+  --out roboimi_reproduction_runs.md
