@@ -333,7 +333,7 @@ def test_8_two_runs_of_the_same_episodes_count_once(tmp_path):
     summary = cli(*BASE, "--episodes", "20", "--max-steps", "60", "--out", str(out))
     assert " 20 " in summary.stdout.splitlines()[1] and "0 episodes played" in summary.stdout
     board = cli("leaderboard", str(out), "--table", "runs")
-    assert "| scripted | RoboIMI-Transfer-v0 | 20 |" in board.stdout, board.stdout
+    assert "| scripted\u2020 | RoboIMI-Transfer-v0 | 20 |" in board.stdout, board.stdout
 
 
 # --------------------------------------------------------------------- 9. a full disk

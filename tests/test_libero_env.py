@@ -232,7 +232,8 @@ def test_results_of_the_previous_version_resume_unchanged(libero, tmp_path):
                               timeout=900)
     assert replayed.returncode == 0, replayed.stderr
     volatile = TIMING_COLUMNS | {"git_commit", "host", "package_version", "torch_version",
-                                 "python_version", "mujoco_version"}
+                                 "python_version", "mujoco_version",
+                                 "reference"}  # a column added since 0.1.0
     old, new = read_rows(previous), read_rows(fresh)
     assert len(old) == len(new) == 4
     for before, after in zip(old, new, strict=True):
