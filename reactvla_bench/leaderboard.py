@@ -216,8 +216,10 @@ def _interval_note(metric: str) -> str:
     what = {"success": "success: Wilson score interval",
             "reward": "reward: Student t interval of the mean"}.get(
         metric, "reward: Student t interval of the mean; success: Wilson score interval")
-    return (f"Intervals are 95% ({what}; latency: t interval of the per-episode means); "
-            "the HTML and CSV formats show them with the episode counts.")
+    return ("Latency (ms): the mean over episodes of each episode's mean inference latency "
+            f"(the run summary shows percentiles). Intervals are 95% ({what}; latency: t "
+            "interval of the per-episode means); the HTML and CSV formats show them with "
+            "the episode counts.")
 
 
 def layout_table(layout: Layout, aggs: Sequence[Aggregate]) -> Table:
@@ -359,9 +361,10 @@ def to_markdown(table: Table) -> str:
     for cells in _cells(table, lambda t: f"**{t}**", lambda t: t.replace("|", "\\|")):
         lines.append("| " + " | ".join(cells) + " |")
     notes = _footnotes(table)
-    if notes:
+    if notes or table.notes:
         lines.append("")
-        lines += [f"- `{name}`: {meaning}" for name, meaning in notes]
+    lines += [f"- `{name}`: {meaning}" for name, meaning in notes]
+    lines += [f"- {note}" for note in table.notes]
     return "\n".join(lines) + "\n"
 
 
@@ -374,7 +377,7 @@ def latex_escape(text: str) -> str:
     return "".join(_LATEX_SPECIAL.get(char, char) for char in text)
 
 
-def _header_lines(title: str, width: int = 10) -> list[str]:
+def _header_lines(title: str, width: int = 8) -> list[str]:
     """A column title broken into lines of about ``width`` characters, at spaces."""
     lines: list[str] = []
     for word in title.split():

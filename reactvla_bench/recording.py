@@ -15,9 +15,13 @@ import numpy as np
 
 from .suites import Episode
 
-BAR_HEIGHT = 14  # pixels of each labelled bar
+BAR_HEIGHT = 14  # pixels of each labelled bar, at least; 1/24 of a taller frame's height
 REWARD_COLOUR = (40, 200, 60)
 TIME_COLOUR = (120, 130, 140)
+
+
+def bar_height(frame_height: int) -> int:
+    return max(BAR_HEIGHT, round(frame_height / 24))
 
 
 @cache
@@ -38,7 +42,8 @@ def overlay_bars(frame: np.ndarray, reward: float, max_reward: float, step: int,
     from PIL import Image, ImageDraw
 
     frame = np.array(frame[..., :3], dtype=np.uint8)  # a copy: the caller's frame stays
-    band = frame[:2 * BAR_HEIGHT]  # drawn apart, so no glyph reaches below the bars
+    height = bar_height(frame.shape[0])
+    band = frame[:2 * height]  # drawn apart, so no glyph reaches below the bars
     image = Image.fromarray(band)
     draw = ImageDraw.Draw(image, "RGBA")
     width = image.width
@@ -46,14 +51,14 @@ def overlay_bars(frame: np.ndarray, reward: float, max_reward: float, step: int,
              f"reward {reward:g}/{max_reward:g}"),
             (step / horizon if horizon else 0.0, TIME_COLOUR, f"step {step}/{horizon}"))
     for index, (fraction, colour, label) in enumerate(bars):
-        top, bottom = index * BAR_HEIGHT, (index + 1) * BAR_HEIGHT - 1
+        top, bottom = index * height, (index + 1) * height - 1
         draw.rectangle((0, top, width - 1, bottom), fill=(0, 0, 0, 160))
         filled = int(width * min(max(fraction, 0.0), 1.0))
         if filled:
             draw.rectangle((0, top, filled - 1, bottom), fill=(*colour, 255))
-        draw.text((3, top + 1), label, fill=(255, 255, 255), font=_font(BAR_HEIGHT - 3),
+        draw.text((3, top + 1), label, fill=(255, 255, 255), font=_font(height - 3),
                   stroke_width=1, stroke_fill=(0, 0, 0))
-    frame[:2 * BAR_HEIGHT] = np.asarray(image)[:band.shape[0]]
+    frame[:2 * height] = np.asarray(image)[:band.shape[0]]
     return frame
 
 
