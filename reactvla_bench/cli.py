@@ -18,7 +18,7 @@ import gymnasium as gym
 
 from . import __version__
 from .errors import SettingError
-from .registry import env_ids
+from .registry import env_ids, silence_out_of_date_warnings
 from .suites import DEFAULT_EPISODES
 
 EXIT_USAGE = 2
@@ -627,6 +627,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     # would; appended, so it never shadows an installed package.
     if "" not in sys.path and os.getcwd() not in sys.path:
         sys.path.append(os.getcwd())
+    silence_out_of_date_warnings()
     parser = build_parser()
     args = parser.parse_args(argv)
     try:

@@ -59,6 +59,16 @@ class Timing:
         return self.mode == "simulated"
 
 
+def count_terms(counts: dict[str, int], terms: dict[str, Any]) -> None:
+    """Add one step of ``terms`` to ``counts``: each term that is on (> 0) counts a step;
+    a ``stage`` term counts a step for the stage it is at (``stage 3``)."""
+    for name, value in terms.items():
+        if not value or not isinstance(value, int | float) or value <= 0:
+            continue
+        key = f"{name} {int(value)}" if name == "stage" else name
+        counts[key] = counts.get(key, 0) + 1
+
+
 class PolicyFault(Exception):
     """The policy misbehaved: it raised, or returned a non-finite or misshapen chunk."""
 
@@ -88,6 +98,10 @@ class EpisodeOutcome:
     env_step_s: float = 0.0
     wall_s: float = 0.0
     steps_during_inference: int = 0
+    steps_to_max_reward: int | None = None  # first step the episode's best reward was reached
+    # steps during which each reward term was on (info["reward_terms"]): a term by name, a
+    # staged reward ("stage") by each stage reached
+    term_steps: dict[str, int] = field(default_factory=dict)
     error: str = ""
 
 
@@ -253,6 +267,10 @@ def run_episode(env: Any, policy: Any, env_id: str, seed: int, timing: Timing,
             total += reward
             if reward > best:
                 best = reward
+                outcome.steps_to_max_reward = steps
+            terms = info.get("reward_terms")
+            if terms:
+                count_terms(outcome.term_steps, terms)
             if info.get("is_success") and not outcome.success:
                 outcome.success = True
                 outcome.steps_to_success = steps

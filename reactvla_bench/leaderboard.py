@@ -147,6 +147,16 @@ def _reward(group: Sequence[Aggregate]) -> Estimate | None:
     return _mean([reward for a in group for reward in a.rewards])
 
 
+def _normalised(group: Sequence[Aggregate]) -> Estimate | None:
+    """The mean normalised return R / (T r_max), in %, t interval."""
+    return _mean([100.0 * value for a in group for value in a.normalised])
+
+
+def _vs_expert(group: Sequence[Aggregate]) -> float | None:
+    values = [a.vs_expert for a in group if a.vs_expert is not None]
+    return 100.0 * sum(values) / len(values) if values else None
+
+
 def _latency(group: Sequence[Aggregate]) -> Estimate | None:
     """The mean over episodes of each episode's mean inference latency, t interval."""
     return _mean([latency for a in group for latency in a.episode_latency_ms])
@@ -228,6 +238,9 @@ def layout_table(layout: Layout, aggs: Sequence[Aggregate]) -> Table:
     columns += [Column(title, HIGHER, layout.digits) for title, _ in layout.columns]
     if layout.average:
         columns.append(Column("Average", HIGHER, layout.digits))
+    if layout.normalised:
+        columns += [Column(f"{title.rsplit(' ', 1)[0]} norm. (%)", HIGHER, 1)
+                    for title, _ in layout.columns]
     if layout.params:
         columns.append(Column("Params", LOWER, 0, count=True))
     columns.append(Column("Latency (ms)", LOWER, 1))
@@ -240,6 +253,8 @@ def layout_table(layout: Layout, aggs: Sequence[Aggregate]) -> Table:
         if layout.average:
             complete = all(cell is not None for cell in cells)
             cells.append(_average(layout, groups, cells) if complete else None)
+        if layout.normalised:
+            cells += [_normalised(group) if group else None for group in groups]
         if layout.params:
             cells.append(next((a.policy_params for a in members if a.policy_params), None))
         cells.append(_latency(members))
@@ -262,14 +277,22 @@ def layout_table(layout: Layout, aggs: Sequence[Aggregate]) -> Table:
 
 
 def runs_table(aggs: Sequence[Aggregate]) -> Table:
+    """Every (method, env) entry; the normalised return and the return relative to the
+    scripted expert's where some entry has them (suites that state r_max, files that hold
+    the expert's rows)."""
+    scores = any(a.normalised for a in aggs)
+    relative = any(a.vs_expert is not None for a in aggs)
     columns = [Column("Method", None), Column("Env", None, group=True),
                Column("Episodes", None, 0),
                Column("Reward", HIGHER), Column("Success (%)", HIGHER, 1),
                Column("At end (%)", HIGHER, 1), Column("Latency (ms)", LOWER, 1)]
+    columns += [Column("Norm. return (%)", HIGHER, 1)] if scores else []
+    columns += [Column("vs expert (%)", HIGHER, 1)] if relative else []
     entries = [(a.method, a.policy, a.reference,
                 [a.env_id, a.episodes, _reward([a]), _success([a]),
                  None if a.success_at_end_rate is None else 100.0 * a.success_at_end_rate,
-                 _latency([a])]) for a in aggs]
+                 _latency([a])] + ([_normalised([a])] if scores else [])
+                + ([_vs_expert([a])] if relative else [])) for a in aggs]
 
     def headline(cells: list[Cell]) -> tuple:
         success, reward, latency = _number(cells[3]), _number(cells[2]), _number(cells[5])

@@ -95,6 +95,9 @@ def make_row(plan: Plan, episode: Episode, outcome: EpisodeOutcome,
     transport = percentiles_ms([total - inside for total, inside in
                                 zip(outcome.latencies_s, outcome.server_s, strict=False)], warmup)
     steps = max(outcome.steps, 1)
+    top = plan.suite.max_step_reward(config.env_id)
+    normalised = (outcome.cumulative_reward / (episode.step_limit * top)
+                  if top and episode.step_limit and not outcome.error else None)
     return {
         **plan.identity(episode),
         "checkpoint": config.checkpoint or "",
@@ -117,6 +120,10 @@ def make_row(plan: Plan, episode: Episode, outcome: EpisodeOutcome,
         "warmup_calls": config.timing.warmup_calls,
         "policy_params": policy_params,
         "reference": reference,
+        "normalised_return": normalised,
+        "steps_to_max_reward": outcome.steps_to_max_reward,
+        "term_steps": json.dumps(outcome.term_steps, sort_keys=True) if outcome.term_steps
+        else "",
         "server_ms_mean": server["mean"],
         "transport_ms_mean": transport["mean"],
         **provenance(config.device),

@@ -61,6 +61,15 @@ def register_envs() -> None:
         suite.register()
 
 
+def silence_out_of_date_warnings() -> None:
+    """In the CLI's processes: Gymnasium warns that an id with a newer version is out of
+    date (RoboIMI-*-v0 beside v1); asking for it by name is a choice there, and every result
+    row records the id. Library users keep Gymnasium's warning."""
+    import warnings
+
+    warnings.filterwarnings("ignore", message=r".*The environment \S+ is out of date")
+
+
 def suite_for(env_id: str) -> Suite:
     """The suite that owns ``env_id``; ``GymnasiumSuite`` for any other id."""
     for suite in suites():
@@ -99,8 +108,7 @@ def layouts() -> dict[str, Any]:
     """Table name -> the ``Layout`` of every suite that has one."""
     found = {}
     for suite in suites():
-        layout = suite.layout()
-        if layout is not None:
+        for layout in suite.layouts():
             found[layout.name] = layout
     return found
 

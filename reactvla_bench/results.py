@@ -45,11 +45,16 @@ SETTINGS = [
     "transport_ms_mean",  # a served policy: end-to-end latency less server time, per call
     "reference",  # 1: the policy is a reference point (hold, random...), not a method
 ]
+SCORES = [  # beside the cumulative reward: scores that compare across horizons and tasks
+    "normalised_return",  # R / (T r_max): T the step limit, r_max the top per-step reward
+    "steps_to_max_reward",  # first step at which the episode's best per-step reward came
+    "term_steps",  # JSON: steps each reward term (or each stage) was on
+]
 PROVENANCE = [
     "package_version", "git_commit", "mujoco_version", "torch_version", "python_version",
     "device", "host", "finished_at",
 ]
-COLUMNS = MEASURED + SETTINGS + PROVENANCE
+COLUMNS = MEASURED + SETTINGS + SCORES + PROVENANCE
 # Columns that may differ between two runs of the same episodes (wall-clock measurements).
 TIMING_COLUMNS = {
     "latency_ms_mean", "latency_ms_p50", "latency_ms_p95", "latency_ms_p99",
@@ -129,7 +134,7 @@ NUMERIC = {"episode", "seed", "cumulative_reward", "max_reward", "success", "ste
            "latency_ms_p95", "latency_ms_p99", "env_step_ms_mean", "wall_s", "latency_ms_fixed",
            "steps_during_inference", "amortized_latency_ms", "warmup_calls", "policy_params",
            "max_steps", "task_id", "init_state_id", "success_at_end", "server_ms_mean",
-           "transport_ms_mean", "reference"}
+           "transport_ms_mean", "reference", "normalised_return", "steps_to_max_reward"}
 REQUIRED = ("env_id", "policy", "seed", "cumulative_reward", "success", "steps")
 
 

@@ -92,6 +92,7 @@ class Layout:
     average: bool = False  # an "Average" column over the task columns
     params: bool = False  # a "Params" column (the policy's parameter count)
     title: str = ""  # a short name for plot panels ("RoboIMI")
+    normalised: bool = False  # a column per task of the normalised return R / (T r_max)
 
     def __post_init__(self):
         if self.metric not in ("reward", "success"):
@@ -225,6 +226,17 @@ class Suite:
 
     def layout(self) -> Layout | None:
         """The suite's leaderboard table; None: its envs go to the generic runs table."""
+        return None
+
+    def layouts(self) -> list[Layout]:
+        """Every leaderboard table of the suite (one per version of its envs, say); by
+        default the one ``layout`` gives."""
+        layout = self.layout()
+        return [] if layout is None else [layout]
+
+    def max_step_reward(self, env_id: str) -> float | None:
+        """The highest reward one step can give (r_max), for the normalised return
+        R / (T r_max); None where the env has no such bound."""
         return None
 
     def expert(self, env_id: str) -> Any:

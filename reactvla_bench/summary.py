@@ -101,6 +101,9 @@ class Aggregate:
     rewards: tuple[float, ...] = ()  # each episode's cumulative reward
     episode_latency_ms: tuple[float, ...] = ()  # each episode's mean latency
     reference: bool = False  # a reference point (hold, random...), not a method
+    seeds: tuple[int, ...] = ()  # each episode's seed, in the order of ``rewards``
+    normalised: tuple[float, ...] = ()  # each episode's R / (T r_max), where recorded
+    vs_expert: float | None = None  # the return relative to the scripted expert's, same seeds
     distinction: str = ""  # set by aggregate() where the label alone would be ambiguous
 
     @property
@@ -169,9 +172,32 @@ def aggregate(rows: list[Mapping[str, str]]) -> list[Aggregate]:
             policy_params=int(params[0]) if params else None,
             rewards=tuple(rewards), episode_latency_ms=tuple(means),
             reference=is_reference(policy, members),
+            seeds=tuple(int(row["seed"]) for row in members if row.get("cumulative_reward")),
+            normalised=tuple(_floats(members, "normalised_return")),
         ))
     _distinguish(result)
+    _relate_to_expert(result)
     return result
+
+
+EXPERT = "scripted"  # the reference a return is related to
+
+
+def _relate_to_expert(aggregates: list[Aggregate]) -> None:
+    """Each entry's return relative to the scripted expert's on the same env, settings and
+    seeds: sum of its returns / sum of the expert's, over the seeds both played."""
+    experts = {(a.env_id, a.max_steps, a.env_settings, a.protocol): a for a in aggregates
+               if a.policy == EXPERT and not a.kwargs and not a.timing}
+    for agg in aggregates:
+        expert = experts.get((agg.env_id, agg.max_steps, agg.env_settings, agg.protocol))
+        if expert is None:
+            continue
+        theirs = dict(zip(expert.seeds, expert.rewards, strict=True))
+        common = [(reward, theirs[seed]) for seed, reward in zip(agg.seeds, agg.rewards,
+                                                                 strict=True) if seed in theirs]
+        denominator = sum(theirs_reward for _, theirs_reward in common)
+        if common and denominator > 0:
+            agg.vs_expert = sum(reward for reward, _ in common) / denominator
 
 
 def _distinguish(aggregates: list[Aggregate]) -> None:

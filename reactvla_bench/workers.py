@@ -23,6 +23,7 @@ from .build import Player
 from .errors import SetupError
 from .harness import EpisodeOutcome
 from .plan import Plan, make_row
+from .registry import silence_out_of_date_warnings
 from .suites import Episode
 
 PR_SET_PDEATHSIG = 1  # linux/prctl.h
@@ -51,6 +52,7 @@ def _die_with_parent(parent: int) -> None:
 def _worker(plan: Plan, tasks: mp.Queue, results: mp.Queue, worker_id: int,
             parent: int) -> None:
     _die_with_parent(parent)
+    silence_out_of_date_warnings()  # as the CLI that started this worker does
     signal.signal(signal.SIGINT, signal.SIG_IGN)  # the parent handles Ctrl-C
     signal.signal(signal.SIGTERM, signal.SIG_DFL)
     # Share the cores: W workers each running a multi-threaded policy on every core would

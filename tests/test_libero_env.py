@@ -216,6 +216,8 @@ def test_results_of_the_previous_version_resume_unchanged(libero, tmp_path):
     replaying its episodes gives the same values in every measured column."""
     import shutil
 
+    from test_suites import ADDED_SINCE  # the columns written since 0.1.0
+
     from reactvla_bench.results import TIMING_COLUMNS
 
     previous = os.path.join(os.path.dirname(__file__), "data", "results_v0_1_0_libero.csv")
@@ -232,8 +234,7 @@ def test_results_of_the_previous_version_resume_unchanged(libero, tmp_path):
                               timeout=900)
     assert replayed.returncode == 0, replayed.stderr
     volatile = TIMING_COLUMNS | {"git_commit", "host", "package_version", "torch_version",
-                                 "python_version", "mujoco_version",
-                                 "reference"}  # a column added since 0.1.0
+                                 "python_version", "mujoco_version"} | ADDED_SINCE
     old, new = read_rows(previous), read_rows(fresh)
     assert len(old) == len(new) == 4
     for before, after in zip(old, new, strict=True):

@@ -197,7 +197,8 @@ def test_results_of_the_previous_version_resume_unchanged(tmp_path):
                 assert after[column] == before[column], (column, before["seed"])
 
 
-ADDED_SINCE = {"reference"}  # columns this version writes that the previous one did not
+# columns this version writes that the previous one did not
+ADDED_SINCE = {"reference", "normalised_return", "steps_to_max_reward", "term_steps"}
 
 
 def test_the_previous_file_has_this_versions_columns_but_the_added_ones():

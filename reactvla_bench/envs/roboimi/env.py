@@ -15,7 +15,7 @@ from .contacts import ContactPairs
 from .kinematics import ARM_JOINTS
 from .peg_socket import PegSocketTask
 from .rendering import CameraRenderer
-from .task import Task
+from .task import VERSIONS, Task
 from .transfer import TransferTask
 
 TASKS: dict[str, type[Task]] = {"peg_socket": PegSocketTask, "transfer": TransferTask}
@@ -74,8 +74,9 @@ class RoboIMIEnv(gym.Env, EzPickle):
     (25 control steps) without interruption, and stays True for the episode.
 
     ## Starting State
-    Arms at the ``home`` keyframe, grippers open. Objects lie on the table, long axis along x,
-    centres drawn uniformly from the task's ``placements`` (Peg-in-Socket: peg x in
+    Arms at the ``home`` keyframe, grippers open. Objects lie on the table, long axis along x
+    (v1: turned by a yaw drawn uniformly from +-15 degrees, after the centre), centres drawn
+    uniformly from the task's ``placements`` (Peg-in-Socket: peg x in
     [0.15, 0.30], socket x in [-0.30, -0.15]; Transfer: box x in [0.15, 0.30]; y in
     [-0.12, 0.12] for all), only from ``reset(seed=...)``'s generator.
 
@@ -88,10 +89,17 @@ class RoboIMIEnv(gym.Env, EzPickle):
     ``task``, ``obs_mode`` ("pixels", "state", "all"), ``image_size`` (int or (H, W)),
     ``render_mode`` (None or "rgb_array"), ``render_camera`` ("angle", "front", "top", ...),
     ``render_size`` ((H, W) of ``render()``), ``render_quality`` ("fast": no shadows;
-    "high": shadow-casting key light, about 20x slower on a CPU rasteriser).
+    "high": shadow-casting key light, about 20x slower on a CPU rasteriser), ``version``
+    (0 or 1, the reward rules; see the Version History).
 
     ## Version History
-    * v0: initial release.
+    * v1: rewards that a resting or balanced object cannot earn. An object is airborne
+      only while a gripper holds it (both finger pads) off the table and floor; every
+      Peg-in-Socket gripper term is a grasp; Transfer's stage 3 needs a left finger, not
+      the palm. Objects lie at a yaw drawn from +-15 degrees; the peg's radial clearance
+      is 3 mm (v0: 5 mm; ManiSkill's PegInsertionSide-v1 clearance). ``version=1``; ids
+      ``RoboIMI-PegSocket-v1``, ``RoboIMI-Transfer-v1``.
+    * v0: initial release (kept unchanged: its scores stay comparable with themselves).
     """
 
     metadata = {"render_modes": ["rgb_array"], "render_fps": int(CONTROL_HZ)}
@@ -105,10 +113,11 @@ class RoboIMIEnv(gym.Env, EzPickle):
         render_camera: str = "angle",
         render_size: tuple[int, int] = (480, 640),
         render_quality: str = "fast",
+        version: int = 0,
     ):
         EzPickle.__init__(
             self, task, obs_mode, image_size, render_mode, render_camera, render_size,
-            render_quality,
+            render_quality, version,
         )
         if task not in TASKS:
             raise ValueError(f"unknown RoboIMI task {task!r}; choose one of {sorted(TASKS)}")
@@ -119,9 +128,12 @@ class RoboIMIEnv(gym.Env, EzPickle):
         if height <= 0 or width <= 0:
             raise ValueError(f"image_size must be positive, got {image_size!r}")
 
-        self.model = mujoco.MjModel.from_xml_path(str(TASKS[task].xml_path()))
+        if version not in VERSIONS:
+            raise ValueError(f"RoboIMI has versions {list(VERSIONS)}, not {version!r}")
+        self.version = version
+        self.model = mujoco.MjModel.from_xml_path(str(TASKS[task].xml_path(version)))
         self.data = mujoco.MjData(self.model)
-        self.task = TASKS[task](self.model)
+        self.task = TASKS[task](self.model, version)
         self.instruction = self.task.instruction
         self.obs_mode = obs_mode
         self.render_mode = render_mode

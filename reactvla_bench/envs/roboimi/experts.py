@@ -9,7 +9,10 @@ few millimetres is corrected before the next motion: the expert is closed-loop a
 boundaries, as a careful teleoperator would be.
 
 Both grippers point straight down throughout, the fingers closing across the objects' long
-axis; every object lies along x, so no wrist rotation is needed.
+axis. In v0 every object lies along x, so no wrist rotation is needed; in v1 objects lie at
+a random yaw, so an expert made with ``turns=True`` turns each hand to its object's yaw
+before a grasp, turns it back to the x axis as it carries the object, and lines the peg up
+with the socket's measured axis. With ``turns=False`` the arithmetic is that of v0 exactly.
 """
 
 from __future__ import annotations
@@ -38,6 +41,24 @@ def down_rotation(arm: str) -> np.ndarray:
     return np.column_stack([[-forward, 0.0, 0.0], [0.0, forward, 0.0], [0.0, 0.0, -1.0]])
 
 
+def rz(yaw: float) -> np.ndarray:
+    """Rotation by ``yaw`` about the vertical axis."""
+    c, s = np.cos(yaw), np.sin(yaw)
+    return np.array([[c, -s, 0.0], [s, c, 0.0], [0.0, 0.0, 1.0]])
+
+
+def yaw_of(quat: np.ndarray) -> float:
+    """The yaw of a (w, x, y, z) quaternion, in (-pi, pi]."""
+    w, x, y, z = quat
+    return float(np.arctan2(2.0 * (w * z + x * y), 1.0 - 2.0 * (y * y + z * z)))
+
+
+def grasp_yaw(yaw: float) -> float:
+    """The hand yaw that grasps an object lying at ``yaw``: the parallel jaw is symmetric
+    under a half turn, so the nearest of yaw and yaw +- pi to zero."""
+    return float((yaw + np.pi / 2) % np.pi - np.pi / 2)
+
+
 def min_jerk(fraction: float) -> float:
     """Minimum-jerk time scaling s(tau) = 10 tau^3 - 15 tau^4 + 6 tau^5 (Flash & Hogan, 1985)."""
     tau = min(max(fraction, 0.0), 1.0)
@@ -56,24 +77,44 @@ class Scene:
     objects: dict[str, np.ndarray]  # name -> pose (7,): position, quaternion (w, x, y, z)
     tcp: Targets  # measured TCP positions
     command: Targets  # TCP positions the expert commanded last
+    hand_yaw: dict[str, float]  # the yaw each hand was commanded to last
+    turns: bool  # the objects lie at a yaw (v1): hands turn to them
 
     def position(self, name: str) -> np.ndarray:
         return self.objects[name][:3]
 
+    def yaw(self, name: str) -> float:
+        """The object's grasp yaw (0 where hands do not turn)."""
+        return grasp_yaw(yaw_of(self.objects[name][3:])) if self.turns else 0.0
+
+    def along(self, name: str, distance: float) -> np.ndarray:
+        """The point ``distance`` from the object's centre along its long axis."""
+        if not self.turns:
+            return self.position(name) + np.array([distance, 0.0, 0.0])
+        return self.position(name) + distance * rz(self.yaw(name))[:, 0]
+
 
 @dataclass(frozen=True)
 class Phase:
-    """A timed segment: each arm moves to a target (None: hold) and sets its gripper."""
+    """A timed segment: each arm moves to a target (None: hold) and sets its gripper, and,
+    where ``yaws`` names it, turns its hand to a yaw."""
 
     name: str
     duration: float  # seconds
     targets: Callable[[Scene], Targets]
     grippers: dict[str, float]
+    yaws: Callable[[Scene], dict[str, float]] | None = None
 
 
-def carry(scene: Scene, arm: str, obj: str, goal: np.ndarray) -> np.ndarray:
-    """TCP target that moves held object ``obj`` so its centre reaches ``goal``."""
-    return scene.tcp[arm] + (goal - scene.position(obj))
+def carry(scene: Scene, arm: str, obj: str, goal: np.ndarray, yaw: float | None = None
+          ) -> np.ndarray:
+    """TCP target that moves held object ``obj`` so its centre reaches ``goal`` while the
+    hand turns to ``yaw`` (None: keeps its yaw); the object turns about the TCP with it."""
+    target = scene.tcp[arm] + (goal - scene.position(obj))
+    if yaw is None or not scene.turns:
+        return target
+    offset = scene.position(obj) - scene.tcp[arm]
+    return target + (offset - rz(yaw - scene.hand_yaw[arm]) @ offset)
 
 
 class ScriptedExpert:
@@ -83,7 +124,8 @@ class ScriptedExpert:
     phases: tuple[Phase, ...]
     required_obs = ("state", "env_state")
 
-    def __init__(self):
+    def __init__(self, turns: bool = False):
+        self.turns = turns  # v1: the objects lie at a yaw
         task_cls = TASKS[self.task_name]
         self.model = mujoco.MjModel.from_xml_path(str(task_cls.xml_path()))
         self.objects = task_cls.objects
@@ -103,6 +145,9 @@ class ScriptedExpert:
         self._command: Targets = {}
         self._gripper = {arm: OPEN for arm in ARM_SIDES}
         self._gripper_start = dict(self._gripper)
+        self._yaw = {arm: 0.0 for arm in ARM_SIDES}
+        self._yaw_start = dict(self._yaw)
+        self._yaw_goal = dict(self._yaw)
         self._phase_start_step = 0
 
     def _phase_at(self, step: int) -> int:
@@ -122,14 +167,19 @@ class ScriptedExpert:
         if not self._command:
             self._command = dict(tcp)
         poses = np.asarray(obs["env_state"], dtype=float).reshape(len(self.objects), 7)
-        scene = Scene(dict(zip(self.objects, poses, strict=True)), tcp, dict(self._command))
+        scene = Scene(dict(zip(self.objects, poses, strict=True)), tcp, dict(self._command),
+                      dict(self._yaw), self.turns)
         self._phase = index
         self._phase_start_step = self._step
         self._start = dict(self._command)
         self._gripper_start = dict(self._gripper)
         self._goal = dict(self._start)
+        self._yaw_start = dict(self._yaw)
+        self._yaw_goal = dict(self._yaw)
         if index < len(self.phases):
             self._goal.update(self.phases[index].targets(scene))
+            if self.turns and self.phases[index].yaws is not None:
+                self._yaw_goal.update(self.phases[index].yaws(scene))
 
     def act(self, obs: dict) -> np.ndarray:
         """The next joint-space action (16,) for observation ``obs``."""
@@ -146,8 +196,13 @@ class ScriptedExpert:
         s = min_jerk(fraction)
         for offset, arm in ((0, "left"), (8, "right")):
             self._command[arm] = self._start[arm] + s * (self._goal[arm] - self._start[arm])
+            rotation = down_rotation(arm)
+            if self.turns:
+                start = self._yaw_start[arm]
+                self._yaw[arm] = start + s * (self._yaw_goal[arm] - start)
+                rotation = rz(self._yaw[arm]) @ rotation
             self._joints[arm] = self.kinematics[arm].solve(
-                self._joints[arm], self._command[arm], down_rotation(arm),
+                self._joints[arm], self._command[arm], rotation,
                 posture=self._home_joints[arm],
             )
             if phase is not None and arm in phase.grippers:
@@ -172,8 +227,8 @@ HANDOVER_POINT = np.array([0.0, 0.0, 0.25])  # where the box centre is brought f
 
 def _box_grip(scene: Scene, arm: str, lift: float = 0.0) -> np.ndarray:
     box = scene.position("red_box")
-    x = box[0] - ARM_SIDES[arm] * BOX_GRIP_OFFSET  # the end nearer the arm's own base
-    return np.array([x, box[1], grasp_height(box[2], BOX_HALF[2]) + lift])
+    x, y, _ = scene.along("red_box", -ARM_SIDES[arm] * BOX_GRIP_OFFSET)  # the arm's own end
+    return np.array([x, y, grasp_height(box[2], BOX_HALF[2]) + lift])
 
 
 class TransferExpert(ScriptedExpert):
@@ -185,13 +240,14 @@ class TransferExpert(ScriptedExpert):
         Phase("approach", 1.0, lambda s: {
             "right": _box_grip(s, "right", APPROACH_HEIGHT),
             "left": HANDOVER_POINT + np.array([-0.15, 0.0, 0.12]),
-        }, {"left": OPEN, "right": OPEN}),
+        }, {"left": OPEN, "right": OPEN}, lambda s: {"right": s.yaw("red_box")}),
         Phase("descend", 0.6, lambda s: {"right": _box_grip(s, "right")}, {}),
         Phase("grasp", 0.4, lambda s: {}, {"right": CLOSED}),
         Phase("lift", 1.0, lambda s: {
-            "right": carry(s, "right", "red_box", HANDOVER_POINT),
-        }, {}),
-        Phase("left_approach", 0.6, lambda s: {"left": _box_grip(s, "left", APPROACH_HEIGHT)}, {}),
+            "right": carry(s, "right", "red_box", HANDOVER_POINT, yaw=0.0),
+        }, {}, lambda s: {"right": 0.0}),
+        Phase("left_approach", 0.6, lambda s: {"left": _box_grip(s, "left", APPROACH_HEIGHT)}, {},
+              lambda s: {"left": s.yaw("red_box")}),
         Phase("left_descend", 0.6, lambda s: {"left": _box_grip(s, "left")}, {}),
         Phase("left_grasp", 0.4, lambda s: {}, {"left": CLOSED}),
         Phase("release", 0.3, lambda s: {}, {"right": OPEN}),
@@ -217,19 +273,26 @@ INSERT_PUSH = 0.004  # command the peg 4 mm past the pin so the contact is held
 
 def _peg_grip(scene: Scene, lift: float = 0.0) -> np.ndarray:
     peg = scene.position("red_peg")
-    return np.array([peg[0] + PEG_GRIP_OFFSET, peg[1], grasp_height(peg[2], PEG_HALF[2]) + lift])
+    x, y, _ = scene.along("red_peg", PEG_GRIP_OFFSET)
+    return np.array([x, y, grasp_height(peg[2], PEG_HALF[2]) + lift])
 
 
 def _socket_grip(scene: Scene, lift: float = 0.0) -> np.ndarray:
     socket = scene.position("blue_socket")
-    x = socket[0] - SOCKET_GRIP_OFFSET
-    return np.array([x, socket[1], grasp_height(socket[2], SOCKET_HALF[2]) + lift])
+    x, y, _ = scene.along("blue_socket", -SOCKET_GRIP_OFFSET)
+    return np.array([x, y, grasp_height(socket[2], SOCKET_HALF[2]) + lift])
+
+
+def _peg_turn(scene: Scene) -> float:
+    """The right hand's yaw that turns the peg parallel to the socket's axis."""
+    return scene.hand_yaw["right"] + scene.yaw("blue_socket") - scene.yaw("red_peg")
 
 
 def _peg_in_line(scene: Scene, depth: float) -> np.ndarray:
-    """Right TCP target putting the peg centre on the socket's axis, ``depth`` right of it."""
-    socket = scene.position("blue_socket")
-    return carry(scene, "right", "red_peg", socket + np.array([depth, 0.0, 0.0]))
+    """Right TCP target putting the peg centre on the socket's axis, ``depth`` along it from
+    the socket's centre, the peg turned parallel to that axis."""
+    return carry(scene, "right", "red_peg", scene.along("blue_socket", depth),
+                 yaw=_peg_turn(scene))
 
 
 class PegSocketExpert(ScriptedExpert):
@@ -240,16 +303,19 @@ class PegSocketExpert(ScriptedExpert):
     phases = (
         Phase("approach", 1.0, lambda s: {
             "right": _peg_grip(s, APPROACH_HEIGHT), "left": _socket_grip(s, APPROACH_HEIGHT),
-        }, {"left": OPEN, "right": OPEN}),
+        }, {"left": OPEN, "right": OPEN},
+            lambda s: {"right": s.yaw("red_peg"), "left": s.yaw("blue_socket")}),
         Phase("descend", 0.6, lambda s: {"right": _peg_grip(s), "left": _socket_grip(s)}, {}),
         Phase("grasp", 0.4, lambda s: {}, {"left": CLOSED, "right": CLOSED}),
         Phase("lift", 1.0, lambda s: {
-            "left": carry(s, "left", "blue_socket", SOCKET_HOLD_POINT),
+            "left": carry(s, "left", "blue_socket", SOCKET_HOLD_POINT, yaw=0.0),
             "right": carry(s, "right", "red_peg", SOCKET_HOLD_POINT
-                           + np.array([PEG_AT_PIN + PRE_INSERT_GAP, 0.0, 0.0])),
-        }, {}),
-        Phase("align", 0.5, lambda s: {"right": _peg_in_line(s, PEG_AT_PIN + PRE_INSERT_GAP)}, {}),
-        Phase("insert", 1.0, lambda s: {"right": _peg_in_line(s, PEG_AT_PIN - INSERT_PUSH)}, {}),
+                           + np.array([PEG_AT_PIN + PRE_INSERT_GAP, 0.0, 0.0]), yaw=0.0),
+        }, {}, lambda s: {"left": 0.0, "right": 0.0}),
+        Phase("align", 0.5, lambda s: {"right": _peg_in_line(s, PEG_AT_PIN + PRE_INSERT_GAP)}, {},
+              lambda s: {"right": _peg_turn(s)}),
+        Phase("insert", 1.0, lambda s: {"right": _peg_in_line(s, PEG_AT_PIN - INSERT_PUSH)}, {},
+              lambda s: {"right": _peg_turn(s)}),
     )
 
 
@@ -259,6 +325,7 @@ EXPERTS: dict[str, type[ScriptedExpert]] = {
 }
 
 
-def make_expert(task: str) -> ScriptedExpert:
-    """The scripted expert of RoboIMI task ``task`` ("peg_socket" or "transfer")."""
-    return EXPERTS[task]()
+def make_expert(task: str, version: int = 0) -> ScriptedExpert:
+    """The scripted expert of RoboIMI task ``task`` ("peg_socket" or "transfer") for the
+    task's ``version`` (from v1 the objects lie at a yaw and the hands turn to them)."""
+    return EXPERTS[task](turns=version >= 1)

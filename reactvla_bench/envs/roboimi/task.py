@@ -17,6 +17,10 @@ ASSETS = Path(__file__).parent / "assets"
 # tilted on the table from counting; the contact test keeps one that fell off the table from
 # counting.
 LIFT_MARGIN = 0.01  # metres
+# v1 lays each object at a yaw drawn uniformly from +-15 degrees about the x axis (our
+# choice: the paper does not say how objects are placed; gym-aloha's insertion keeps them
+# aligned). Enough to make a policy look at the object, within the wrist's easy range.
+YAW_RANGE_V1 = (-np.pi / 12, np.pi / 12)
 
 
 @dataclass(frozen=True)
@@ -31,10 +35,12 @@ class PlacementRange:
 
 
 class GripperGeoms:
-    """Geom ids of one arm's gripper: the whole hand, and each finger pad."""
+    """Geom ids of one arm's gripper: the whole hand, its fingers, and each finger pad."""
 
     def __init__(self, model: mujoco.MjModel, arm: str):
         self.hand = geoms_of_body(model, f"{arm}/gripper")
+        self.fingers = geoms_of_body(model, f"{arm}/finger_a") | geoms_of_body(
+            model, f"{arm}/finger_b")
         self.pad_a = geom_ids(model, f"{arm}/finger_a_pad")
         self.pad_b = geom_ids(model, f"{arm}/finger_b_pad")
 
@@ -42,9 +48,16 @@ class GripperGeoms:
         """Any part of the hand touches ``target``: a contact, not necessarily a grasp."""
         return contacts.touching(self.hand, target)
 
+    def fingers_touch(self, contacts: ContactPairs, target: frozenset[int]) -> bool:
+        """A finger (not the palm, not the wrist) touches ``target``."""
+        return contacts.touching(self.fingers, target)
+
     def grasps(self, contacts: ContactPairs, target: frozenset[int]) -> bool:
         """Both finger pads touch ``target``: a grasp. A brush of one finger is not one."""
         return contacts.touching(self.pad_a, target) and contacts.touching(self.pad_b, target)
+
+
+VERSIONS = (0, 1)
 
 
 class Task:
@@ -53,17 +66,30 @@ class Task:
     A task names its MJCF file and its free objects, draws their initial placement from the
     environment's generator, and computes the per-step reward from the contacts.
     Subclasses set the class attributes and implement ``reward``.
+
+    ``version`` selects the reward rules (the env ids' ``-v0`` / ``-v1``):
+
+    * v0, the first release: an object is airborne when it is raised and touches neither
+      the table nor the floor; a Peg-in-Socket contact term is any geom of the hand.
+    * v1: an object is airborne only when a gripper holds it (both finger pads) and it
+      touches neither the table nor the floor, so a peg resting on the socket or a box
+      balanced on a hand is not; every gripper term of Peg-in-Socket is a grasp (both
+      pads), and Transfer's "left contacts box" means a finger, not the palm or wrist.
     """
 
     name: str
     xml_file: str
     instruction: str
     max_reward: float
+    xml_files: dict[int, str] = {}  # version -> its own MJCF, where a version changes it
     objects: tuple[str, ...]  # bodies with a free joint, in env_state order
     placements: dict[str, PlacementRange]
 
-    def __init__(self, model: mujoco.MjModel):
+    def __init__(self, model: mujoco.MjModel, version: int = 0):
+        if version not in VERSIONS:
+            raise ValueError(f"RoboIMI has versions {VERSIONS}, not {version!r}")
         self.model = model
+        self.version = version
         self.left = GripperGeoms(model, "left")
         self.right = GripperGeoms(model, "right")
         self.support = geom_ids(model, "table", "floor")
@@ -75,16 +101,20 @@ class Task:
         self._rest_height = {name: float(model.body(name).pos[2]) for name in self.objects}
 
     @classmethod
-    def xml_path(cls) -> Path:
-        return ASSETS / cls.xml_file
+    def xml_path(cls, version: int = 0) -> Path:
+        """The task's MJCF: ``xml_files[version]`` where a version changes the scene."""
+        return ASSETS / cls.xml_files.get(version, cls.xml_file)
 
     def place_objects(self, data: mujoco.MjData, rng: np.random.Generator) -> None:
-        """Put every object at a random position on the table (upright, long axis along x)."""
+        """Put every object at a random position on the table, upright; v0: long axis along
+        x; v1: at a yaw from ``YAW_RANGE_V1`` (drawn after the position, so v0's stream of
+        draws is unchanged)."""
         for name in self.objects:
             adr = self._qpos_adr[name]
             data.qpos[adr : adr + 2] = self.placements[name].sample(rng)
             data.qpos[adr + 2] = self._rest_height[name]
-            data.qpos[adr + 3 : adr + 7] = (1.0, 0.0, 0.0, 0.0)
+            yaw = rng.uniform(*YAW_RANGE_V1) if self.version >= 1 else 0.0
+            data.qpos[adr + 3 : adr + 7] = (np.cos(yaw / 2), 0.0, 0.0, np.sin(yaw / 2))
 
     def object_pose(self, data: mujoco.MjData, name: str) -> np.ndarray:
         """Position and quaternion (w, x, y, z) of object ``name``, (7,)."""
@@ -95,11 +125,19 @@ class Task:
         """Height of the object's centre above its resting height, in metres."""
         return float(data.qpos[self._qpos_adr[name] + 2]) - self._rest_height[name]
 
+    def held(self, contacts: ContactPairs, name: str) -> bool:
+        """A gripper of either arm grasps the object (both finger pads on it)."""
+        geoms = self.object_geoms[name]
+        return self.left.grasps(contacts, geoms) or self.right.grasps(contacts, geoms)
+
     def airborne(self, contacts: ContactPairs, data: mujoco.MjData, name: str) -> bool:
-        """The object is off the table: raised by LIFT_MARGIN and touching no support."""
-        return self.lift(data, name) > LIFT_MARGIN and not contacts.touching(
+        """The object is off the table: raised by LIFT_MARGIN and touching no support; from
+        v1, also held by a gripper, so nothing but a gripper supports it (an object resting
+        on the other object, or on a hand, is not airborne)."""
+        off = self.lift(data, name) > LIFT_MARGIN and not contacts.touching(
             self.object_geoms[name], self.support
         )
+        return off and (self.version == 0 or self.held(contacts, name))
 
     def reward(self, contacts: ContactPairs, data: mujoco.MjData) -> tuple[float, dict[str, int]]:
         """Per-step reward and its terms (or stage) for the current state."""

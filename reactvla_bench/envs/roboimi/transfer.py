@@ -22,6 +22,9 @@ class TransferTask(Task):
     Where the paper says only "left contacts box" for stage 3 we also require the box to be
     airborne: otherwise poking the box on the table with the left hand scores 3 per step for
     the whole episode without any hand-over.
+
+    v1: the airborne rule of ``Task`` (a gripper holds the box), and stage 3's contact is a
+    left finger, not the palm or the wrist: a box balanced on the left hand scores nothing.
     """
 
     name = "transfer"
@@ -31,8 +34,8 @@ class TransferTask(Task):
     objects = ("red_box",)
     placements = {"red_box": PlacementRange(x=(0.15, 0.30), y=(-0.12, 0.12))}
 
-    def __init__(self, model: mujoco.MjModel):
-        super().__init__(model)
+    def __init__(self, model: mujoco.MjModel, version: int = 0):
+        super().__init__(model, version)
         self.box = self.object_geoms["red_box"]
 
     def reward(self, contacts: ContactPairs, data: mujoco.MjData) -> tuple[float, dict[str, int]]:
@@ -43,7 +46,8 @@ class TransferTask(Task):
             stage = 1
         if right_grasps and airborne:
             stage = 2
-        if airborne and self.left.touches(contacts, self.box):
+        left_contact = (self.left.touches if self.version == 0 else self.left.fingers_touch)
+        if airborne and left_contact(contacts, self.box):
             stage = 3
         if airborne and self.left.grasps(contacts, self.box):
             stage = 4
