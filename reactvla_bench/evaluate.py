@@ -17,6 +17,7 @@ from .config import RunConfig
 from .errors import SettingError, SetupError
 from .plan import Plan, plan_run
 from .results import ResultsFile, latest_rows, provenance, resume_key
+from .suites import Episode
 from .workers import play
 
 __all__ = ["PlanStatus", "RunConfig", "RunReport", "SettingError", "SetupError", "evaluate"]
@@ -66,6 +67,18 @@ def _stale(row: dict[str, str], current: dict[str, str]) -> list[str]:
             if row.get(column) and current.get(column) and row[column] != current[column]]
 
 
+def whole_sequences(planned: list[Episode], pending: list[Episode]) -> list[Episode]:
+    """``pending`` with every episode of each sequence it touches, in the planned order: an
+    episode of a sequence continues the random stream of those before it, so a sequence is
+    played whole or not at all (its finished rows are written again, the same)."""
+    touched = {episode.sequence for episode in pending if episode.sequence is not None}
+    if not touched:
+        return pending
+    chosen = {id(episode) for episode in pending}
+    return [episode for episode in planned
+            if id(episode) in chosen or episode.sequence in touched]
+
+
 def evaluate(config: RunConfig, on_row: Callable[[dict[str, Any]], None] | None = None,
              on_plan: Callable[[PlanStatus], None] | None = None) -> RunReport:
     """Play every planned episode of ``config`` not yet in ``config.out``, appending a row
@@ -94,6 +107,7 @@ def evaluate(config: RunConfig, on_row: Callable[[dict[str, Any]], None] | None 
             else:
                 stale += 1
                 stale_notes.update(notes)
+    pending = whole_sequences(plan.episodes, pending)
     status = PlanStatus(total=len(plan.episodes), done=len(plan.episodes) - len(pending),
                         stale=stale, stale_versions=", ".join(sorted(stale_notes)),
                         retried=retried)

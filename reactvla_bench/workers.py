@@ -90,7 +90,8 @@ def _play_in_workers(plan: Plan, episodes: list[Episode],
                      on_ready: Callable[[], None]) -> Iterator[dict[str, Any]]:
     """The pool: this process hands each worker one episode at a time, so it always knows
     what a worker is playing. A worker that dies gets a crash row for that episode and a
-    successor for the episodes still to play."""
+    successor for the episodes still to play. The episodes of a sequence all go to the
+    worker that took its first, in order."""
     context = mp.get_context("spawn")  # MuJoCo's EGL contexts cannot cross a fork
     results = context.Queue()
     pending = deque(episodes)
@@ -111,13 +112,29 @@ def _play_in_workers(plan: Plan, episodes: list[Episode],
         process.start()
         workers[worker_id] = (process, tasks)
 
+    owner: dict[str, int] = {}  # sequence -> the worker that plays it (episodes in order)
+
+    def next_for(worker_id: int) -> Episode | None:
+        """The next episode for ``worker_id``: the next of the sequence it plays, else the
+        first pending one no other worker's sequence holds."""
+        for index, episode in enumerate(pending):
+            holder = owner.get(episode.sequence) if episode.sequence is not None else None
+            if holder is None or holder == worker_id or holder not in workers:
+                if episode.sequence is not None:
+                    owner[episode.sequence] = worker_id
+                del pending[index]
+                return episode
+            # another worker's sequence: it stays queued for that worker
+        return None
+
     def dispatch(worker_id: int) -> None:
         tasks = workers[worker_id][1]
-        if pending:
-            in_flight[worker_id] = pending.popleft()
-            tasks.put(in_flight[worker_id])
-        else:
-            tasks.put(None)  # nothing left: the worker closes and says goodbye
+        episode = next_for(worker_id)
+        if episode is not None:
+            in_flight[worker_id] = episode
+            tasks.put(episode)
+        else:  # nothing left, or only other workers' sequences: it closes and says goodbye
+            tasks.put(None)
 
     for _ in range(min(plan.config.workers, len(episodes))):
         spawn()
@@ -134,6 +151,13 @@ def _play_in_workers(plan: Plan, episodes: list[Episode],
                     if episode is not None:
                         yield crash_row(plan, episode, f"worker process died (exit code "
                                                        f"{process.exitcode})")
+                        # its sequence's stream is lost: the rest of it cannot be played
+                        # here (--retry-errors plays the whole sequence again)
+                        for later in [e for e in pending if episode.sequence is not None
+                                      and e.sequence == episode.sequence]:
+                            pending.remove(later)
+                            yield crash_row(plan, later, "an earlier episode of its "
+                                                         "sequence was lost with its worker")
                     elif worker not in ready:
                         early_deaths += 1
                         if early_deaths >= MAX_EARLY_DEATHS:

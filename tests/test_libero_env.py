@@ -45,7 +45,7 @@ def test_quat2axisangle_is_robosuites(libero):
     for quat in quats:
         np.testing.assert_allclose(quat2axisangle(quat), reference(quat.copy()), atol=1e-12)
     flipped = quat2axisangle(np.array([0.0, 0.0, 0.5, -np.sqrt(0.75)]))
-    assert np.linalg.norm(flipped) > np.pi  # no antipodal flip, as the VLA pipelines
+    assert np.linalg.norm(flipped) > np.pi  # no antipodal flip, as OpenVLA, openpi, LeRobot
 
 
 # LIBERO-90 task 1 has a cabinet whose initial state is "close": a fixture placed by the
@@ -240,3 +240,62 @@ def test_results_of_the_previous_version_resume_unchanged(libero, tmp_path):
     for before, after in zip(old, new, strict=True):
         assert {k: v for k, v in after.items() if k not in volatile} == {
             k: v for k, v in before.items() if k not in volatile}
+
+
+def test_openvla_streams_the_fixtures_as_openvlas_script_does(libero):
+    """Five consecutive episodes of the openvla protocol on a LIBERO-90 kitchen task (task
+    1: a cabinet placed by the generator) move the fixtures exactly as OpenVLA's
+    run_libero_eval.py does for a task, written here with LIBERO and robosuite alone: one
+    OffScreenRenderEnv, env.seed(0) once, then per episode reset, set_init_state(states[i])
+    and 10 no-op steps. The fixtures also differ between episodes: a stream, not a replay."""
+    suite = libero.benchmark.get_benchmark_dict()["libero_90"]()
+    task = suite.get_task(1)
+    bddl = os.path.join(libero.get_libero_path("bddl_files"), task.problem_folder,
+                        task.bddl_file)
+    states = suite.get_task_init_states(1)
+    raw = libero.OffScreenRenderEnv(bddl_file_name=bddl, camera_heights=SIZE,
+                                    camera_widths=SIZE)
+    reference = []
+    try:
+        raw.seed(0)
+        for episode in range(5):
+            raw.reset()
+            raw.set_init_state(states[episode])
+            for _ in range(10):
+                raw.step([0.0, 0.0, 0.0, 0.0, 0.0, 0.0, -1.0])
+            reference.append(raw.env.sim.model.body_pos.copy())
+    finally:
+        raw.close()
+    ours = gym.make("LIBERO-90-v0", task_id=1, protocol="openvla", image_size=SIZE)
+    try:
+        for episode in range(5):
+            ours.reset(seed=0, options={"init_state_id": episode, "stream_position": episode})
+            np.testing.assert_array_equal(
+                ours.unwrapped._simulator().env.sim.model.body_pos, reference[episode])
+        with pytest.raises(ValueError, match="must follow episode 6"):
+            ours.reset(seed=0, options={"init_state_id": 7, "stream_position": 7})
+    finally:
+        ours.close()
+    assert any(not np.array_equal(reference[0], other) for other in reference[1:])
+
+
+def test_openvla_runs_end_to_end_with_its_sequences_whole(libero, tmp_path):
+    """The openvla protocol through the harness, with two workers: each task's episodes in
+    order in one env; resuming a half-played task plays its whole sequence again."""
+    out = tmp_path / "r.csv"
+    base = [sys.executable, "-m", "reactvla_bench.cli", "run", "--policy", "random", "--env",
+            "LIBERO-90-v0", "--task-ids", "1,2", "--max-steps", "3", "--env-kwargs",
+            "protocol=openvla", f"image_size={SIZE}", "--workers", "2", "--out", str(out)]
+    first = subprocess.run([*base, "--episodes", "2"], capture_output=True, text=True,
+                           timeout=900)
+    assert first.returncode == 0, first.stderr
+    rows = read_rows(out)
+    assert sorted((row["task_id"], row["init_state_id"]) for row in rows) == [
+        ("1", "0"), ("1", "1"), ("2", "0"), ("2", "1")]
+    assert {row["seed"] for row in rows} == {"0"} and {row["error"] for row in rows} == {""}
+    assert {row["protocol"] for row in rows} == {"openvla"}
+    more = subprocess.run([*base, "--episodes", "3"], capture_output=True, text=True,
+                          timeout=900)
+    assert more.returncode == 0, more.stderr
+    assert "6 episodes played" in more.stdout  # both tasks' streams again, from their first
+    assert len(read_rows(out)) == 10

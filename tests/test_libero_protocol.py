@@ -20,23 +20,28 @@ from reactvla_bench.results import COLUMNS, ResultsFile, read_rows
 
 def test_the_protocols_step_limits_and_seeds():
     lerobot, openvla = PROTOCOLS["lerobot"], PROTOCOLS["openvla"]
+    fixed = PROTOCOLS["openvla-fixed"]
     assert [lerobot.max_steps[s] for s in SUITES.values()] == [280, 280, 300, 520, 400]
     assert [openvla.max_steps[s] for s in SUITES.values()] == [220, 280, 300, 520, 400]
-    assert lerobot.settle_steps == openvla.settle_steps == 10
+    assert fixed.max_steps == openvla.max_steps
+    assert lerobot.settle_steps == openvla.settle_steps == fixed.settle_steps == 10
     assert (lerobot.episodes_per_task, openvla.episodes_per_task) == (10, 50)
     assert [lerobot.seed(i) for i in range(3)] == [1000, 1001, 1002]
-    assert [openvla.seed(i) for i in range(3)] == [7, 7, 7]
+    # openvla: the seed its task's env gets once (OpenVLA's env.seed(0)); openvla-fixed: 7
+    assert [openvla.seed(i) for i in range(3)] == [0, 0, 0]
+    assert [fixed.seed(i) for i in range(3)] == [7, 7, 7]
+    assert (openvla.stream, fixed.stream, lerobot.stream) == (True, False, False)
     assert set(SUITE_TASKS) == set(SUITES.values())
 
 
 def test_episode_fields_follow_the_protocol():
     config = RunConfig(policy="random", env_id="LIBERO-Spatial-v0", out="x.csv",
-                       env_kwargs={"task_id": 3, "protocol": "openvla"})
+                       env_kwargs={"task_id": 3, "protocol": "openvla-fixed"})
     fields = [episode_fields(config, i) for i in (0, 1, 50, 51)]
     assert [f["seed"] for f in fields] == [7, 7, 7, 7]  # one seed: the init state varies
     assert [f["init_state_id"] for f in fields] == [0, 1, 0, 1]
     assert {f["task_id"] for f in fields} == {3} and {f["protocol"] for f in fields} == {
-        "openvla"}
+        "openvla-fixed"}
     lerobot = RunConfig(policy="random", env_id="LIBERO-Goal-v0", out="x.csv")
     assert [episode_fields(lerobot, i)["seed"] for i in (0, 9)] == [1000, 1009]
     assert episode_fields(lerobot, 0)["protocol"] == "lerobot"
@@ -166,3 +171,98 @@ def test_libero_demonstrations_load_in_our_schema(tmp_path):
     np.testing.assert_allclose(data.states[:10].numpy(), expected, rtol=1e-6)
     with pytest.raises(ValueError, match="has no camera 'top'"):
         load_demos([path], horizon=4, cameras=("top",))
+
+
+# What the installed LeRobot says, read from its source without importing LIBERO (its env
+# module imports LIBERO, which the LeRobot environment need not have).
+LEROBOT_CONSTANTS = textwrap.dedent("""
+    import ast, importlib.metadata, importlib.util, json, pathlib
+    root = pathlib.Path(importlib.util.find_spec("lerobot").origin).parent
+    def literal(path, name):
+        for node in ast.walk(ast.parse((root / path).read_text())):
+            if isinstance(node, ast.AnnAssign | ast.Assign):
+                targets = [node.target] if isinstance(node, ast.AnnAssign) else node.targets
+                if any(getattr(t, "id", None) == name for t in targets):
+                    return ast.literal_eval(node.value)
+    def defaults(path, cls, function):
+        tree = ast.parse((root / path).read_text())
+        for node in ast.walk(tree):
+            if isinstance(node, ast.ClassDef) and node.name == cls:
+                for item in node.body:
+                    if isinstance(item, ast.FunctionDef) and item.name == function:
+                        args = item.args.args[-len(item.args.defaults):]
+                        return {a.arg: ast.literal_eval(d)
+                                for a, d in zip(args, item.args.defaults)}
+    def field(path, cls, name):
+        for node in ast.walk(ast.parse((root / path).read_text())):
+            if isinstance(node, ast.ClassDef) and node.name == cls:
+                for item in node.body:
+                    if isinstance(item, ast.AnnAssign) and item.target.id == name:
+                        return ast.literal_eval(item.value)
+    env = defaults("envs/libero.py", "LiberoEnv", "__init__")
+    print(json.dumps({
+        "version": importlib.metadata.version("lerobot"),
+        "max_steps": literal("envs/libero.py", "TASK_SUITE_MAX_STEPS"),
+        "settle_steps": env["num_steps_wait"],
+        "env_size": [env["observation_height"], env["observation_width"]],
+        "first_seed": field("configs/eval.py", "EvalPipelineConfig", "seed"),
+        "config_passes_size": "observation_height" in (root / "envs/configs.py").read_text()
+            .split("class LiberoEnv")[1].split("def gym_kwargs")[1].split("return")[0],
+    }))
+""")
+
+
+def test_the_lerobot_protocol_is_the_installed_lerobots():
+    """The lerobot protocol's constants, from the LeRobot the tests' LeRobot environment
+    installs (scripts/lerobot_env.sh): the version the protocol says it follows, its step
+    limits, settle steps, first seed, and the resolution its env renders at."""
+    import json
+    from pathlib import Path
+
+    from reactvla_bench.envs.libero_wrappers.env import LiberoEnv
+
+    venv = Path(os.environ.get("REACTVLA_LEROBOT_VENV") or Path(
+        os.environ.get("XDG_CACHE_HOME") or Path.home() / ".cache") / "reactvla-bench"
+        / "lerobot-venv")
+    python = venv / "bin" / "python"
+    if not python.is_file():
+        if os.environ.get("CI"):
+            pytest.fail(f"CI must build the LeRobot environment at {venv} (scripts/setup.sh)")
+        pytest.skip(f"no LeRobot environment at {venv} (bash scripts/lerobot_env.sh builds it)")
+    read = subprocess.run([str(python), "-c", LEROBOT_CONSTANTS], capture_output=True,
+                          text=True, timeout=120)
+    assert read.returncode == 0, read.stderr
+    theirs = json.loads(read.stdout)
+    ours = PROTOCOLS["lerobot"]
+    assert ours.follows == f"lerobot {theirs['version']}"
+    assert ours.max_steps == theirs["max_steps"]
+    assert ours.settle_steps == theirs["settle_steps"]
+    assert ours.first_seed == theirs["first_seed"]
+    # this LeRobot's config does not pass its 360 px to the env: it renders at the env's
+    # default, which must be ours
+    assert not theirs["config_passes_size"]
+    import inspect
+
+    default = inspect.signature(LiberoEnv.__init__).parameters["image_size"].default
+    assert [default, default] == theirs["env_size"] == [256, 256]
+
+
+def test_a_stream_protocol_plans_sequences_played_whole():
+    from reactvla_bench.evaluate import whole_sequences
+    from reactvla_bench.plan import plan_run
+
+    plan = plan_run(RunConfig(policy="random", env_id="LIBERO-Spatial-v0", out="x.csv",
+                              task_ids=(0, 4), episodes=3,
+                              env_kwargs={"protocol": "openvla"}))
+    assert [(e.sequence, e.reset_options["stream_position"]) for e in plan.episodes] == [
+        ("LIBERO-Spatial-v0 task 0", 0), ("LIBERO-Spatial-v0 task 0", 1),
+        ("LIBERO-Spatial-v0 task 0", 2), ("LIBERO-Spatial-v0 task 4", 0),
+        ("LIBERO-Spatial-v0 task 4", 1), ("LIBERO-Spatial-v0 task 4", 2)]
+    # one missing episode of task 4: all of task 4 again, nothing of task 0
+    again = whole_sequences(plan.episodes, [plan.episodes[4]])
+    assert again == list(plan.episodes[3:])
+    fixed = plan_run(RunConfig(policy="random", env_id="LIBERO-Spatial-v0", out="x.csv",
+                               task_ids=(0,), episodes=2,
+                               env_kwargs={"protocol": "openvla-fixed"}))
+    assert {e.sequence for e in fixed.episodes} == {None}
+    assert whole_sequences(fixed.episodes, list(fixed.episodes[1:])) == list(fixed.episodes[1:])

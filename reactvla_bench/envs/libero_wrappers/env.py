@@ -103,9 +103,15 @@ class LiberoEnv(gym.Env, EzPickle):
     limit for the suite (``max_steps`` overrides it).
 
     ## Arguments
-    ``suite`` (a LIBERO benchmark name), ``task_id`` (0 .. n - 1), ``protocol`` ("lerobot"
-    or "openvla"), ``obs_mode``, ``image_size`` (256, the resolution LIBERO's data was
-    rendered at), ``max_steps``, ``render_mode`` (None or "rgb_array": the agentview frame).
+    ``suite`` (a LIBERO benchmark name), ``task_id`` (0 .. n - 1), ``protocol`` ("lerobot",
+    "openvla" or "openvla-fixed"), ``obs_mode``, ``image_size`` (256, the resolution
+    LIBERO's data was rendered at), ``max_steps``, ``render_mode`` (None or "rgb_array":
+    the agentview frame).
+
+    ## Reset options
+    ``init_state_id`` (0 .. 49); a stream protocol's ``stream_position`` (episode i of the
+    task: 0 builds the env afresh and seeds it once, each later one must follow the one
+    before, unseeded).
     """
 
     metadata = {"render_modes": ["rgb_array"], "render_fps": int(CONTROL_HZ)}
@@ -148,6 +154,7 @@ class LiberoEnv(gym.Env, EzPickle):
         self.control_hz = CONTROL_HZ
         self.uses_cameras = "images" in OBS_MODES[obs_mode] or render_mode is not None
         self._env = None  # built on first use, inside the process that steps it
+        self._stream_next = 0  # a stream protocol: the episode the env may play next
         self._steps = 0
         self._last_frame: np.ndarray | None = None
         self.action_space = spaces.Box(-1.0, 1.0, shape=(7,), dtype=np.float32)
@@ -214,13 +221,17 @@ class LiberoEnv(gym.Env, EzPickle):
                 0 <= init_state_id < self.num_init_states):
             raise ValueError(f"init_state_id must be an int in 0..{self.num_init_states - 1}, "
                              f"got {init_state_id!r}")
-        env = self._simulator()
-        # LIBERO seeds numpy's global generator (BDDLBaseDomain.seed), and the scene's
-        # appearance depends on it even with a fixed initial state. reset() without a seed
-        # continues from the last seed through our generator, as Gymnasium asks.
-        env.seed(seed if seed is not None else int(self.np_random.integers(2**31)))
-        if self._property_samplers is not None:
-            del env.env.object_property_initializers[self._property_samplers:]
+        position = options.get("stream_position")
+        if position is not None:  # a stream protocol (openvla): one seed per env
+            env = self._stream_reset(position, seed)
+        else:
+            env = self._simulator()
+            # LIBERO seeds numpy's global generator (BDDLBaseDomain.seed), and the scene's
+            # appearance depends on it even with a fixed initial state. reset() without a
+            # seed continues from the last seed through our generator, as Gymnasium asks.
+            env.seed(seed if seed is not None else int(self.np_random.integers(2**31)))
+            if self._property_samplers is not None:
+                del env.env.object_property_initializers[self._property_samplers:]
         env.reset()
         raw = env.set_init_state(self.init_states[init_state_id])
         for _ in range(self.protocol.settle_steps):
@@ -229,6 +240,26 @@ class LiberoEnv(gym.Env, EzPickle):
         info = {"instruction": self.instruction, "is_success": False,
                 "init_state_id": int(init_state_id), "task_id": self.task_id}
         return self._observation(raw), info
+
+    def _stream_reset(self, position: int, seed: int | None):
+        """The simulator for episode ``position`` of a stream, as OpenVLA's script runs a
+        task: episode 0 gets a freshly built ``OffScreenRenderEnv`` seeded once with
+        ``seed``; every later one continues that env's random stream, unseeded, with
+        LIBERO's samplers list left to grow as it does there. Episodes must come in order."""
+        if not isinstance(position, (int, np.integer)) or position < 0:
+            raise ValueError(f"stream_position must be an int >= 0, got {position!r}")
+        if position == 0:
+            self.close()  # a fresh env, as the reference builds one per task
+            env = self._simulator()
+            env.seed(0 if seed is None else seed)
+        elif position != self._stream_next:
+            raise ValueError(f"episode {position} of a stream must follow episode "
+                             f"{position - 1} in the same env (this env played "
+                             f"{self._stream_next} of it); play a task's episodes in order")
+        else:
+            env = self._simulator()
+        self._stream_next = position + 1
+        return env
 
     def step(self, action):
         action = np.asarray(action, dtype=np.float64)

@@ -6,7 +6,10 @@
 task). ``openvla``: the OpenVLA / openpi / vla-evaluation-harness convention
 (``openvla/experiments/robot/libero/run_libero_eval.py``, ``openpi/examples/libero/main.py``,
 ``vla_eval/benchmarks/libero/benchmark.py``: max steps 220/280/300/520/400, 10 no-op steps
-before the policy acts, 50 trials per task, seed 7 for the whole run).
+before the policy acts, 50 trials per task, one env per task seeded once (OpenVLA 0,
+openpi and the harness 7) and reset without a seed before each episode: a random stream
+through the task's episodes). ``openvla-fixed``: the same, but each episode seeded with 7
+and reset as a fresh env's first reset, so any episode plays alone.
 
 The suites' step limits come from the longest training demonstration of each suite (193,
 254, 270, 505, 373 steps, as the comments in those files say), with margin.
@@ -43,10 +46,20 @@ class Protocol:
     episodes_per_task: int
     first_seed: int
     same_seed: bool  # one seed for every episode (the seed cannot then index init states)
+    follows: str = ""  # the reference and version whose evaluation it reproduces
+    # True: each task's episodes are played in order in one env seeded once, with
+    # ``first_seed``, when it is built, so that the fixtures (model fields the initial
+    # states do not hold) vary from episode to episode along one random stream, as in the
+    # reference scripts; False: every reset is a function of its own seed alone
+    stream: bool = False
 
     def seed(self, episode: int) -> int:
         return self.first_seed if self.same_seed else self.first_seed + episode
 
+
+# run_libero_eval.py / openpi main.py / vla-eval MAX_STEP_MAPPING
+OPENVLA_MAX_STEPS = {"libero_spatial": 220, "libero_object": 280, "libero_goal": 300,
+                     "libero_10": 520, "libero_90": 400}
 
 PROTOCOLS = {
     "lerobot": Protocol(
@@ -56,18 +69,38 @@ PROTOCOLS = {
                    "libero_10": 520, "libero_90": 400},
         settle_steps=10,  # LiberoEnv(num_steps_wait=10)
         episodes_per_task=10,  # docs/source/libero.mdx: 10 episodes per task
-        first_seed=1000,  # EvalConfig.seed = 1000, one seed per episode
+        first_seed=1000,  # EvalPipelineConfig.seed = 1000, one seed per episode
         same_seed=False,
+        # LeRobot 0.4.4 (PyPI): LiberoEnv renders at its class default, 256 px (its config's
+        # 360 reaches the simulator only from commit 919184d6f, April 2026, after 0.4.4), and
+        # builds its OffScreenRenderEnv with one reset before the per-episode seed + reset;
+        # that reset precedes the seed, so it does not change an episode. The tests read
+        # these constants from the installed LeRobot (tests/test_libero_protocol.py).
+        follows="lerobot 0.4.4",
     ),
     "openvla": Protocol(
         name="openvla",
         # run_libero_eval.py / openpi main.py / vla-eval MAX_STEP_MAPPING
-        max_steps={"libero_spatial": 220, "libero_object": 280, "libero_goal": 300,
-                   "libero_10": 520, "libero_90": 400},
+        max_steps=OPENVLA_MAX_STEPS,
         settle_steps=10,  # num_steps_wait = 10
         episodes_per_task=50,  # num_trials_per_task = 50
-        first_seed=7,  # seed = 7 for the whole run
+        # OpenVLA's libero_utils.get_libero_env: env = OffScreenRenderEnv(...); env.seed(0),
+        # once per task, then one env.reset() per episode, never seeded again
+        first_seed=0,
         same_seed=True,
+        follows="openvla run_libero_eval.py (env.seed(0) once per task env)",
+        stream=True,
+    ),
+    "openvla-fixed": Protocol(
+        name="openvla-fixed",
+        max_steps=OPENVLA_MAX_STEPS,
+        settle_steps=10,
+        episodes_per_task=50,
+        # every episode seeded with 7 and reset as the first reset of a fresh env: any
+        # episode can be played alone, in any worker (the fixtures are the same in all 50)
+        first_seed=7,
+        same_seed=True,
+        follows="openvla, each episode alone",
     ),
 }
 

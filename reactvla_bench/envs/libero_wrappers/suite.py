@@ -83,16 +83,22 @@ class LiberoSuite(Suite):
 
     def episode(self, settings: PlanSettings, task: int | None, index: int) -> Episode:
         """Episode ``index`` of ``task``: the protocol's seed (lerobot: 1000 + index;
-        openvla: 7 for every episode), with ``seed`` replacing the first seed, and initial
-        state ``index mod 50``, as LeRobot and OpenVLA index them."""
+        openvla-fixed: 7 for every episode; openvla: 0, the seed its task's env is given
+        once), with ``seed`` replacing the first seed, and initial state ``index mod 50``,
+        as LeRobot and OpenVLA index them. A stream protocol's episodes of a task form a
+        sequence, played in order in one env."""
         protocol = self.protocol(settings)
         first = protocol.first_seed if settings.seed is None else settings.seed
         init_state = index % INIT_STATES_PER_TASK
+        options: dict[str, Any] = {"init_state_id": init_state}
+        if protocol.stream:
+            options["stream_position"] = index
         return Episode(index=index, seed=first if protocol.same_seed else first + index,
                        env_kwargs={**settings.env_kwargs, "task_id": task},
                        step_limit=self.step_limit(settings), task_id=task,
                        init_state_id=init_state, protocol=protocol.name,
-                       reset_options={"init_state_id": init_state})
+                       reset_options=options,
+                       sequence=f"{settings.env_id} task {task}" if protocol.stream else None)
 
     # ------------------------------------------------------------------------ control
 
