@@ -34,10 +34,10 @@ from dataclasses import dataclass, field
 from datetime import datetime, timezone
 from pathlib import Path
 
-from .registry import layouts
+from .registry import layouts, suite_for
 from .results import latest_rows, provenance, read_rows
 from .stats import Z975, mean_interval, wilson_interval
-from .suites import Layout
+from .suites import Layout, PlanSettings
 from .summary import Aggregate, aggregate
 
 FORMATS = ("md", "latex", "html", "csv")
@@ -147,9 +147,23 @@ def _reward(group: Sequence[Aggregate]) -> Estimate | None:
     return _mean([reward for a in group for reward in a.rewards])
 
 
+def normalised_returns(agg: Aggregate) -> list[float]:
+    """Each episode's R / (T r_max): as its row records it, or, for rows written before the
+    column, from the suite's r_max and the entry's step limit ([] where either is unknown)."""
+    if agg.normalised:
+        return list(agg.normalised)
+    suite = suite_for(agg.env_id)
+    top = suite.max_step_reward(agg.env_id)
+    limit = suite.step_limit(PlanSettings(
+        env_id=agg.env_id, max_steps=int(agg.max_steps) if agg.max_steps else None))
+    if not top or not limit:
+        return []
+    return [reward / (limit * top) for reward in agg.rewards]
+
+
 def _normalised(group: Sequence[Aggregate]) -> Estimate | None:
     """The mean normalised return R / (T r_max), in %, t interval."""
-    return _mean([100.0 * value for a in group for value in a.normalised])
+    return _mean([100.0 * value for a in group for value in normalised_returns(a)])
 
 
 def _vs_expert(group: Sequence[Aggregate]) -> float | None:
@@ -280,7 +294,7 @@ def runs_table(aggs: Sequence[Aggregate]) -> Table:
     """Every (method, env) entry; the normalised return and the return relative to the
     scripted expert's where some entry has them (suites that state r_max, files that hold
     the expert's rows)."""
-    scores = any(a.normalised for a in aggs)
+    scores = any(normalised_returns(a) for a in aggs)
     relative = any(a.vs_expert is not None for a in aggs)
     columns = [Column("Method", None), Column("Env", None, group=True),
                Column("Episodes", None, 0),

@@ -63,7 +63,8 @@ class Episode:
     init_state_id: int | None = None  # suites of fixed initial states: which one
     protocol: str | None = None  # suites of several evaluation protocols: which one
     reset_options: dict[str, Any] | None = None  # passed to env.reset(options=...)
-    # Episodes of one sequence share an env's random stream (LIBERO's openvla protocol):
+    # Episodes of one sequence share an env's random stream (a suite whose reference
+    # script seeds one env per task and resets it unseeded before each episode):
     # they are played in order, in one env, from the first; a run that must play any of a
     # sequence plays all of it again, and one worker plays it
     sequence: str | None = None

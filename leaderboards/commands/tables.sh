@@ -21,5 +21,11 @@ for format in md latex html; do
     --out roboimi_reproduction.${format/latex/tex}
 done
 board $reproduction --table roboimi --plot roboimi_reproduction.png
-board roboimi_reactvla_small.csv roboimi_baselines.csv --table runs --format md \
-  --out roboimi_reproduction_runs.md
+# every entry with its normalised return and its return relative to the scripted expert
+board $reproduction --table runs --format md --out roboimi_reproduction_runs.md
+# RoboIMI v1: the reference points, with the normalised return beside the reward
+for format in md latex html; do
+  board roboimi_v1_reference.csv --table roboimi-v1 --format $format \
+    --out roboimi_v1_reference.${format/latex/tex}
+done
+board roboimi_v1_reference.csv --table runs --format md --out roboimi_v1_reference_runs.md
