@@ -18,10 +18,8 @@ from reactvla_bench.envs.libero_wrappers import loader
 from reactvla_bench.envs.libero_wrappers.env import (
     CAMERAS,
     libero_image,
-    libero_state,
     quat2axisangle,
 )
-from reactvla_bench.envs.libero_wrappers.protocols import SETTLE_ACTION
 from reactvla_bench.results import read_rows
 
 SIZE = 64
@@ -48,6 +46,15 @@ def test_quat2axisangle_is_robosuites(libero):
     assert np.linalg.norm(flipped) > np.pi  # no antipodal flip, as OpenVLA, openpi, LeRobot
 
 
+def raw_state(raw_obs: dict) -> np.ndarray:
+    """The 8-D state as the reference scripts build it, from robosuite's own functions."""
+    from robosuite.utils.transform_utils import quat2axisangle as robosuite_quat2axisangle
+
+    return np.concatenate([raw_obs["robot0_eef_pos"],
+                           robosuite_quat2axisangle(raw_obs["robot0_eef_quat"]),
+                           raw_obs["robot0_gripper_qpos"]]).astype(np.float32)
+
+
 # LIBERO-90 task 1 has a cabinet whose initial state is "close": a fixture placed by the
 # generator, the case the reset fix is about.
 @pytest.mark.parametrize("env_id, task_id", [("LIBERO-Spatial-v0", 0), ("LIBERO-Goal-v0", 4),
@@ -63,13 +70,13 @@ def test_parity_with_the_raw_offscreen_env(libero, env_id, task_id):
         raw.seed(1000)
         raw.reset()
         raw_obs = raw.set_init_state(inner.init_states[3])
-        for _ in range(10):  # both protocols settle for 10 no-op steps
-            raw_obs, _, _, _ = raw.step(np.asarray(SETTLE_ACTION))
+        for _ in range(10):  # OpenVLA's and LeRobot's get_libero_dummy_action, 10 times
+            raw_obs, _, _, _ = raw.step([0.0, 0.0, 0.0, 0.0, 0.0, 0.0, -1.0])
         actions = np.random.default_rng(1).uniform(-1, 1, size=(12, 7)).astype(np.float32)
         for t in range(len(actions) + 1):
             for camera, key in CAMERAS.items():
                 np.testing.assert_array_equal(obs["images"][camera], raw_obs[key][::-1, ::-1])
-            np.testing.assert_array_equal(obs["state"], libero_state(raw_obs))
+            np.testing.assert_array_equal(obs["state"], raw_state(raw_obs))
             np.testing.assert_array_equal(obs["env_state"],
                                           raw_obs["object-state"].astype(np.float32))
             if t == len(actions):
@@ -129,6 +136,42 @@ def test_the_same_seed_gives_the_same_scene_on_every_reset(libero):
                 np.testing.assert_array_equal(again["images"][camera], first["images"][camera])
     finally:
         env.close()
+
+
+def test_a_reset_places_the_fixtures_as_a_fresh_envs_first_reset(libero):
+    """The samplers list is cut back to what construction left, not emptied: after other
+    resets, a reset with seed 7 puts every body where a freshly built OffScreenRenderEnv's
+    first reset with seed 7 does, with as many samplers."""
+    env = gym.make("LIBERO-90-v0", task_id=1, image_size=SIZE)
+    raw = None
+    try:
+        inner = env.unwrapped
+        env.reset(seed=3, options={"init_state_id": 2})
+        env.reset(seed=7, options={"init_state_id": 0})
+        ours = inner._simulator().env
+        raw = libero.OffScreenRenderEnv(bddl_file_name=inner.bddl_file, camera_heights=SIZE,
+                                        camera_widths=SIZE)
+        raw.seed(7)
+        raw.reset()
+        assert len(ours.object_property_initializers) == len(
+            raw.env.object_property_initializers) > 0
+        np.testing.assert_array_equal(ours.sim.model.body_pos, raw.env.sim.model.body_pos)
+    finally:
+        env.close()
+        if raw is not None:
+            raw.close()
+
+
+@pytest.mark.parametrize("protocol", ["lerobot", "openvla", "openvla-fixed"])
+def test_the_env_takes_its_step_limit_from_the_protocol(libero, protocol):
+    from reactvla_bench.envs.libero_wrappers.protocols import PROTOCOLS, SUITES
+
+    for env_id, suite in SUITES.items():
+        env = gym.make(env_id, task_id=0, protocol=protocol, obs_mode="state")
+        try:
+            assert env.unwrapped.max_steps == PROTOCOLS[protocol].max_steps[suite]
+        finally:
+            env.close()
 
 
 def test_images_are_rotated_and_the_limit_truncates(libero):
