@@ -23,11 +23,11 @@ def test_list_shows_the_registered_envs():
 
 
 def test_unknown_env_is_one_line_and_exit_2(tmp_path):
-    out = cli("collect", "--env", "RoboIMI-PegSocket-v1", "--out", str(tmp_path / "x.hdf5"))
+    out = cli("collect", "--env", "RoboIMI-PegSocket-v9", "--out", str(tmp_path / "x.hdf5"))
     assert out.returncode == 2
     lines = out.stderr.strip().splitlines()
     assert len(lines) == 1 and "Traceback" not in out.stderr
-    assert "RoboIMI-PegSocket-v0" in lines[0]  # the nearest valid name
+    assert "RoboIMI-PegSocket-v1" in lines[0]  # the nearest valid name
 
 
 def test_malformed_env_kwargs_is_one_line_and_exit_2(tmp_path):

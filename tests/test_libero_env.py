@@ -67,7 +67,8 @@ def test_parity_with_the_raw_offscreen_env(libero, env_id, task_id):
                                     camera_widths=SIZE)
     try:
         obs, info = ours.reset(seed=1000, options={"init_state_id": 3})
-        raw.seed(1000)
+        raw.reset()  # the lerobot protocol (the default) is LeRobot's: built with a reset,
+        raw.seed(1000)  # then seeded and reset for the episode
         raw.reset()
         raw_obs = raw.set_init_state(inner.init_states[3])
         for _ in range(10):  # OpenVLA's and LeRobot's get_libero_dummy_action, 10 times
@@ -138,11 +139,14 @@ def test_the_same_seed_gives_the_same_scene_on_every_reset(libero):
         env.close()
 
 
-def test_a_reset_places_the_fixtures_as_a_fresh_envs_first_reset(libero):
-    """The samplers list is cut back to what construction left, not emptied: after other
-    resets, a reset with seed 7 puts every body where a freshly built OffScreenRenderEnv's
-    first reset with seed 7 does, with as many samplers."""
-    env = gym.make("LIBERO-90-v0", task_id=1, image_size=SIZE)
+@pytest.mark.parametrize("protocol", ["openvla-fixed", "lerobot"])
+def test_a_reset_places_the_fixtures_as_the_reference_does(libero, protocol):
+    """The samplers list is cut back to what the reference's env holds before its seeded
+    reset, not emptied: after other resets, a reset with seed 7 puts every body where the
+    reference puts it, with as many samplers. openvla-fixed: a freshly built
+    OffScreenRenderEnv's first reset. lerobot: LeRobot 0.4.4's LiberoEnv, which resets
+    its env once when it builds it (_make_envs_task), then seeds and resets."""
+    env = gym.make("LIBERO-90-v0", task_id=1, image_size=SIZE, protocol=protocol)
     raw = None
     try:
         inner = env.unwrapped
@@ -151,6 +155,8 @@ def test_a_reset_places_the_fixtures_as_a_fresh_envs_first_reset(libero):
         ours = inner._simulator().env
         raw = libero.OffScreenRenderEnv(bddl_file_name=inner.bddl_file, camera_heights=SIZE,
                                         camera_widths=SIZE)
+        if protocol == "lerobot":
+            raw.reset()
         raw.seed(7)
         raw.reset()
         assert len(ours.object_property_initializers) == len(

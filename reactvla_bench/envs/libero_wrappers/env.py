@@ -194,6 +194,11 @@ class LiberoEnv(gym.Env, EzPickle):
             # out as the first reset of a freshly built environment.
             samplers = getattr(self._env.env, "object_property_initializers", None)
             self._property_samplers = len(samplers) if isinstance(samplers, list) else None
+            if self.protocol.build_reset and self._property_samplers is not None:
+                # LeRobot's build: one unseeded reset, which adds a copy of the samplers;
+                # every reset below keeps those two copies, as each LeRobot episode has them
+                self._env.reset()
+                self._property_samplers = len(self._env.env.object_property_initializers)
             _live.add(self)
             if not _hook_registered:
                 atexit.register(_close_all)

@@ -52,6 +52,10 @@ class Protocol:
     # states do not hold) vary from episode to episode along one random stream, as in the
     # reference scripts; False: every reset is a function of its own seed alone
     stream: bool = False
+    # LeRobot's LiberoEnv resets its OffScreenRenderEnv once when it builds it, before the
+    # first seeded reset: every episode then draws its fixtures with one more copy of the
+    # task's samplers in LIBERO's list than a fresh env's first reset does
+    build_reset: bool = False
 
     def seed(self, episode: int) -> int:
         return self.first_seed if self.same_seed else self.first_seed + episode
@@ -77,6 +81,9 @@ PROTOCOLS = {
         # that reset precedes the seed, so it does not change an episode. The tests read
         # these constants from the installed LeRobot (tests/test_libero_protocol.py).
         follows="lerobot 0.4.4",
+        # with eval.batch_size >= n_episodes (its default 50), each episode is the first of
+        # an env of its own: built, reset once (_make_envs_task), then seeded and reset
+        build_reset=True,
     ),
     "openvla": Protocol(
         name="openvla",
