@@ -611,8 +611,8 @@ def build_parser() -> argparse.ArgumentParser:
                        help="html: a self-contained page with sortable columns, intervals, "
                             "the plot and the provenance")
     board.add_argument("--table", choices=table_names(), default="auto",
-                       help="layout: a suite's table, runs (every result), or auto (by the "
-                            "envs in the results)")
+                       help="layout: a suite's table, runs (every result), terms (steps "
+                            "each reward term was on), or auto (by the envs in the results)")
     board.add_argument("--out", default=None, help="output file (default: standard output)")
     board.add_argument("--plot", default=None, metavar="FILE.png",
                        help="also plot success or reward against latency")

@@ -41,7 +41,7 @@ from .suites import Layout, PlanSettings
 from .summary import Aggregate, aggregate
 
 FORMATS = ("md", "latex", "html", "csv")
-GENERIC_TABLES = ("auto", "runs")
+GENERIC_TABLES = ("auto", "runs", "terms")
 
 HIGHER, LOWER = "higher", "lower"
 REFERENCE_MARK = "\u2020"  # a dagger after the name
@@ -164,6 +164,29 @@ def normalised_returns(agg: Aggregate) -> list[float]:
 def _normalised(group: Sequence[Aggregate]) -> Estimate | None:
     """The mean normalised return R / (T r_max), in %, t interval."""
     return _mean([100.0 * value for a in group for value in normalised_returns(a)])
+
+
+def _first_top(agg: Aggregate) -> float | None:
+    """The median first step at which an episode reached the task's top per-step reward,
+    over the episodes that reached it (None: none did, or the suite states no r_max)."""
+    top = suite_for(agg.env_id).max_step_reward(agg.env_id)
+    steps = sorted(step for best, step in agg.best_steps if top and best >= top)
+    if not steps:
+        return None
+    middle = len(steps) // 2
+    return float(steps[middle]) if len(steps) % 2 else (steps[middle - 1] + steps[middle]) / 2
+
+
+def terms_table(aggs: Sequence[Aggregate]) -> Table:
+    """Mean steps per episode that each reward term (or stage) was on, per entry."""
+    names = sorted({name for a in aggs for name in a.term_steps})
+    columns = [Column("Method", None), Column("Env", None, group=True)]
+    columns += [Column(name, None, 1) for name in names]
+    entries = [(a.method, a.policy, a.reference,
+                [a.env_id, *(a.term_steps.get(name) for name in names)])
+               for a in aggs if a.term_steps]
+    return Table("Mean steps per episode that each reward term (or stage) was on.",
+                 columns, _rows(entries, lambda cells: (cells[0],)))
 
 
 def _vs_expert(group: Sequence[Aggregate]) -> float | None:
@@ -300,13 +323,18 @@ def runs_table(aggs: Sequence[Aggregate]) -> Table:
                Column("Episodes", None, 0),
                Column("Reward", HIGHER), Column("Success (%)", HIGHER, 1),
                Column("At end (%)", HIGHER, 1), Column("Latency (ms)", LOWER, 1)]
+    firsts = [_first_top(a) for a in aggs]
     columns += [Column("Norm. return (%)", HIGHER, 1)] if scores else []
     columns += [Column("vs expert (%)", HIGHER, 1)] if relative else []
+    columns += [Column("Top at (step)", LOWER, 0)] if any(f is not None for f in firsts) \
+        else []
     entries = [(a.method, a.policy, a.reference,
                 [a.env_id, a.episodes, _reward([a]), _success([a]),
                  None if a.success_at_end_rate is None else 100.0 * a.success_at_end_rate,
                  _latency([a])] + ([_normalised([a])] if scores else [])
-                + ([_vs_expert([a])] if relative else [])) for a in aggs]
+                + ([_vs_expert([a])] if relative else [])
+                + ([first] if any(f is not None for f in firsts) else []))
+               for a, first in zip(aggs, firsts, strict=True)]
 
     def headline(cells: list[Cell]) -> tuple:
         success, reward, latency = _number(cells[3]), _number(cells[2]), _number(cells[5])
@@ -326,6 +354,8 @@ def tables_for(aggs: Sequence[Aggregate], kind: str) -> list[Table]:
     known = layouts()
     if kind == "runs":
         return [runs_table(aggs)]
+    if kind == "terms":
+        return [terms_table(aggs)]
     if kind in known:
         return [layout_table(known[kind], aggs)]
     if kind != "auto":

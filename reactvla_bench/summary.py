@@ -7,7 +7,7 @@ import json
 import math
 import statistics
 from collections.abc import Iterable, Mapping
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from pathlib import Path
 
 from .stats import mean_std, wilson_interval
@@ -104,6 +104,9 @@ class Aggregate:
     seeds: tuple[int, ...] = ()  # each episode's seed, in the order of ``rewards``
     normalised: tuple[float, ...] = ()  # each episode's R / (T r_max), where recorded
     vs_expert: float | None = None  # the return relative to the scripted expert's, same seeds
+    # (best per-step reward, the first step it came) of each episode that records both
+    best_steps: tuple[tuple[float, int], ...] = ()
+    term_steps: dict[str, float] = field(default_factory=dict)  # mean steps per term
     distinction: str = ""  # set by aggregate() where the label alone would be ambiguous
 
     @property
@@ -174,10 +177,28 @@ def aggregate(rows: list[Mapping[str, str]]) -> list[Aggregate]:
             reference=is_reference(policy, members),
             seeds=tuple(int(row["seed"]) for row in members if row.get("cumulative_reward")),
             normalised=tuple(_floats(members, "normalised_return")),
+            best_steps=tuple((float(row["max_reward"]), int(row["steps_to_max_reward"]))
+                             for row in members
+                             if row.get("max_reward") and row.get("steps_to_max_reward")),
+            term_steps=_mean_terms(members),
         ))
     _distinguish(result)
     _relate_to_expert(result)
     return result
+
+
+def _mean_terms(rows: list[Mapping[str, str]]) -> dict[str, float]:
+    """Mean steps per episode that each reward term (or stage) was on, over the rows that
+    record ``term_steps`` (an episode without a term counts 0 for it)."""
+    counts = []
+    for row in rows:
+        try:
+            counts.append(json.loads(row.get("term_steps") or "null"))
+        except json.JSONDecodeError:
+            continue
+    counts = [c for c in counts if isinstance(c, dict)]
+    names = sorted({name for c in counts for name in c})
+    return {name: sum(float(c.get(name, 0)) for c in counts) / len(counts) for name in names}
 
 
 EXPERT = "scripted"  # the reference a return is related to

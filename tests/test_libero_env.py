@@ -348,3 +348,17 @@ def test_openvla_runs_end_to_end_with_its_sequences_whole(libero, tmp_path):
     assert more.returncode == 0, more.stderr
     assert "6 episodes played" in more.stdout  # both tasks' streams again, from their first
     assert len(read_rows(out)) == 10
+
+
+def test_the_resolution_is_the_protocols_unless_given(libero):
+    for protocol, size in (("lerobot", 256), ("lerobot-360", 360), ("openvla", 256)):
+        env = gym.make("LIBERO-Spatial-v0", task_id=0, protocol=protocol)
+        try:
+            assert env.observation_space["images"]["agentview"].shape == (size, size, 3)
+        finally:
+            env.close()
+    env = gym.make("LIBERO-Spatial-v0", task_id=0, protocol="lerobot-360", image_size=SIZE)
+    try:
+        assert env.observation_space["images"]["wrist"].shape == (SIZE, SIZE, 3)
+    finally:
+        env.close()

@@ -241,10 +241,12 @@ def test_the_lerobot_protocol_is_the_installed_lerobots():
     # this LeRobot's config does not pass its 360 px to the env: it renders at the env's
     # default, which must be ours
     assert not theirs["config_passes_size"]
+    size = ours.image_size
+    assert [size, size] == theirs["env_size"] == [256, 256]
+    # and the env renders at its protocol's size unless told otherwise
     import inspect
 
-    default = inspect.signature(LiberoEnv.__init__).parameters["image_size"].default
-    assert [default, default] == theirs["env_size"] == [256, 256]
+    assert inspect.signature(LiberoEnv.__init__).parameters["image_size"].default is None
 
 
 def test_a_stream_protocol_plans_sequences_played_whole():
@@ -266,3 +268,10 @@ def test_a_stream_protocol_plans_sequences_played_whole():
                                env_kwargs={"protocol": "openvla-fixed"}))
     assert {e.sequence for e in fixed.episodes} == {None}
     assert whole_sequences(fixed.episodes, list(fixed.episodes[1:])) == list(fixed.episodes[1:])
+
+
+def test_lerobot_360_is_lerobot_at_360_px():
+    lerobot, head = PROTOCOLS["lerobot"], PROTOCOLS["lerobot-360"]
+    assert (lerobot.image_size, head.image_size) == (256, 360)
+    assert {k: v for k, v in vars(head).items() if k not in ("name", "image_size", "follows")} \
+        == {k: v for k, v in vars(lerobot).items() if k not in ("name", "image_size", "follows")}

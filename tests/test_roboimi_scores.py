@@ -43,6 +43,16 @@ def test_a_row_carries_scores_that_add_up(env_id, tmp_path):
         # the expert's left hand closes on the box at once: stage 3 may last no step
         assert {"stage 1", "stage 2", "stage 4"} <= set(terms) <= {
             "stage 1", "stage 2", "stage 3", "stage 4"}
+    # the leaderboards show them: the step of the first top reward, the steps per term
+    aggs = leaderboard.load([out])
+    (runs,) = leaderboard.tables_for(aggs, "runs")
+    (entry,) = runs.rows
+    assert runs.columns[-1].title == "Top at (step)"
+    assert entry.cells[-1] == int(row["steps_to_max_reward"])
+    (table,) = leaderboard.tables_for(aggs, "terms")
+    assert {column.title: cell for column, cell in zip(table.columns[2:],
+                                                       table.rows[0].cells[1:],
+                                                       strict=True)} == terms
 
 
 def test_returns_are_related_to_the_experts_on_the_same_seeds(tmp_path):

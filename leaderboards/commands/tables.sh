@@ -29,3 +29,4 @@ for format in md latex html; do
     --out roboimi_v1_reference.${format/latex/tex}
 done
 board roboimi_v1_reference.csv --table runs --format md --out roboimi_v1_reference_runs.md
+board roboimi_v1_reference.csv --table terms --format md --out roboimi_v1_reference_terms.md

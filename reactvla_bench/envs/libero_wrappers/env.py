@@ -104,9 +104,9 @@ class LiberoEnv(gym.Env, EzPickle):
 
     ## Arguments
     ``suite`` (a LIBERO benchmark name), ``task_id`` (0 .. n - 1), ``protocol`` ("lerobot",
-    "openvla" or "openvla-fixed"), ``obs_mode``, ``image_size`` (256, the resolution
-    LIBERO's data was rendered at), ``max_steps``, ``render_mode`` (None or "rgb_array":
-    the agentview frame).
+    "lerobot-360", "openvla" or "openvla-fixed"), ``obs_mode``, ``image_size`` (default:
+    the protocol's, 256 but for lerobot-360), ``max_steps``, ``render_mode`` (None or
+    "rgb_array": the agentview frame).
 
     ## Reset options
     ``init_state_id`` (0 .. 49); a stream protocol's ``stream_position`` (episode i of the
@@ -117,7 +117,8 @@ class LiberoEnv(gym.Env, EzPickle):
     metadata = {"render_modes": ["rgb_array"], "render_fps": int(CONTROL_HZ)}
 
     def __init__(self, suite: str = "libero_spatial", task_id: int = 0,
-                 protocol: str = "lerobot", obs_mode: str = "pixels", image_size: int = 256,
+                 protocol: str = "lerobot", obs_mode: str = "pixels",
+                 image_size: int | None = None,
                  max_steps: int | None = None, render_mode: str | None = None):
         EzPickle.__init__(self, suite, task_id, protocol, obs_mode, image_size, max_steps,
                           render_mode)
@@ -127,9 +128,11 @@ class LiberoEnv(gym.Env, EzPickle):
         check_obs_mode(obs_mode)
         if render_mode not in (None, "rgb_array"):
             raise ValueError(f"render_mode must be None or 'rgb_array', got {render_mode!r}")
+        self.protocol = get_protocol(protocol)
+        if image_size is None:  # the resolution the protocol's reference renders at
+            image_size = self.protocol.image_size
         if not isinstance(image_size, int) or image_size <= 0:
             raise ValueError(f"image_size must be a positive int, got {image_size!r}")
-        self.protocol = get_protocol(protocol)
         self.suite = suite
         self.max_steps = self.protocol.max_steps[suite] if max_steps is None else int(max_steps)
         if self.max_steps < 1:

@@ -17,6 +17,7 @@ The suites' step limits come from the longest training demonstration of each sui
 
 from __future__ import annotations
 
+import dataclasses
 from dataclasses import dataclass
 
 # env id -> LIBERO benchmark name (libero/libero/benchmark/__init__.py)
@@ -56,6 +57,7 @@ class Protocol:
     # first seeded reset: every episode then draws its fixtures with one more copy of the
     # task's samplers in LIBERO's list than a fresh env's first reset does
     build_reset: bool = False
+    image_size: int = 256  # the camera resolution its reference renders at
 
     def seed(self, episode: int) -> int:
         return self.first_seed if self.same_seed else self.first_seed + episode
@@ -110,6 +112,14 @@ PROTOCOLS = {
         follows="openvla, each episode alone",
     ),
 }
+
+
+# LeRobot's main branch since commit 919184d6f (2026-04-09) passes its LIBERO config's
+# 360 x 360 to the env (lerobot/envs/configs.py, LiberoEnv.observation_height/width); the
+# rest of its evaluation is 0.4.4's (the build reset moved to the first use, unchanged)
+PROTOCOLS["lerobot-360"] = dataclasses.replace(
+    PROTOCOLS["lerobot"], name="lerobot-360", image_size=360,
+    follows="lerobot main since 919184d6f (360 px)")
 
 
 def get_protocol(name: str) -> Protocol:
