@@ -505,22 +505,23 @@ def to_csv(table: Table) -> str:
 
     buffer = io.StringIO()
     writer = csv.writer(buffer, lineterminator="\n")
+    estimated = [any(isinstance(row.cells[index], Estimate) for row in table.rows)
+                 for index in range(len(table.columns) - 1)]  # columns with intervals
     header = [table.columns[0].title, "Settings", "Reference"]
-    for column in table.columns[1:]:
+    for column, has_interval in zip(table.columns[1:], estimated, strict=True):
         header.append(column.title)
-        if any(isinstance(row.cells[table.columns.index(column) - 1], Estimate)
-               for row in table.rows):
+        if has_interval:
             header += [f"{column.title} n", f"{column.title} 95% low",
                        f"{column.title} 95% high"]
     writer.writerow(header)
     for row in table.rows:
         values = [row.name, row.method, int(row.reference)]
-        for index, column in enumerate(table.columns[1:]):
-            cell = row.cells[index]
+        for cell, column, has_interval in zip(row.cells, table.columns[1:], estimated,
+                                              strict=True):
             number = _number(cell)
             values.append(cell if isinstance(cell, str) else "" if number is None
                           else f"{number:.{column.digits}f}")
-            if any(isinstance(other.cells[index], Estimate) for other in table.rows):
+            if has_interval:
                 if isinstance(cell, Estimate) and cell.low is not None:
                     values += [cell.n, f"{cell.low:.{column.digits}f}",
                                f"{cell.high:.{column.digits}f}"]

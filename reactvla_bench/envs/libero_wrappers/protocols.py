@@ -100,19 +100,15 @@ PROTOCOLS = {
         follows="openvla run_libero_eval.py (env.seed(0) once per task env)",
         stream=True,
     ),
-    "openvla-fixed": Protocol(
-        name="openvla-fixed",
-        max_steps=OPENVLA_MAX_STEPS,
-        settle_steps=10,
-        episodes_per_task=50,
-        # every episode seeded with 7 and reset as the first reset of a fresh env: any
-        # episode can be played alone, in any worker (the fixtures are the same in all 50)
-        first_seed=7,
-        same_seed=True,
-        follows="openvla, each episode alone",
-    ),
 }
 
+
+# openvla's constants, but every episode seeded with 7 and reset as the first reset of a
+# fresh env: any episode can be played alone, in any worker (the fixtures are the same in
+# all 50)
+PROTOCOLS["openvla-fixed"] = dataclasses.replace(
+    PROTOCOLS["openvla"], name="openvla-fixed", first_seed=7, stream=False,
+    follows="openvla, each episode alone")
 
 # LeRobot's main branch since commit 919184d6f (2026-04-09) passes its LIBERO config's
 # 360 x 360 to the env (lerobot/envs/configs.py, LiberoEnv.observation_height/width); the
