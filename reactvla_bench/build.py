@@ -116,6 +116,11 @@ class Player:
                 f"policy {config.policy!r} reads the reactvla-bench observation schema "
                 f"(images, state), which {config.env_id} does not give; use a policy that "
                 "takes an env's own observations, such as --policy sb3")
+        self.executor = config.timing.executor_spec.build()
+        try:
+            self.executor.check_policy(self.policy, config.policy)
+        except ValueError as error:
+            raise SetupError(str(error)) from None
         self.env: gym.Env | None = None
         self._env_key = ""
         if plan.episodes:  # a checkpoint that does not fit fails here, not in every row
@@ -153,7 +158,8 @@ class Player:
         recorder = recorder_for(config, env, episode)
         outcome = run_episode(env, self.policy, config.env_id, episode.seed, config.timing,
                               recorder, episode.reset_options, hold=self.plan.suite.hold_action,
-                              traits=self.traits, step_cap=episode.step_limit)
+                              traits=self.traits, step_cap=episode.step_limit,
+                              executor=self.executor)
         return make_row(self.plan, episode, outcome, self.traits.num_parameters,
                         self.traits.reference)
 

@@ -1,15 +1,15 @@
-"""One evaluation episode: the episode loop (docs/architecture.md, "The episode loop"), with
-its two timing modes.
+"""One evaluation episode: the episode loop (docs/architecture.md, "The episode loop").
 
-``sync``: the simulation waits for the policy, as every benchmark does. ``simulated``: the
-simulation keeps running while the policy thinks. Each ``infer`` call lets
-``ceil(latency / control period)`` control steps pass before its chunk starts, with the
-latency either fixed (deterministic) or the one just measured. Meanwhile the robot is sent
-its suite's hold action (``Suite.hold_action``: position control keeps its targets,
-delta end-effector control a zero motion), or, with ``continue_chunk``, keeps executing the
-previous chunk (inference is then started that many steps before the chunk runs out, as
-asynchronous-inference deployments do). A slow policy so loses control steps exactly as it
-would on a robot.
+Time is counted in control steps. In ``sync`` timing the simulation waits for the policy, as
+every benchmark does. In simulated timing it does not: each call lets ``d`` control steps
+pass before its chunk is ready, with ``d`` given by the run's latency model
+(``latency.py``: fixed milliseconds or steps, a profile, the measured compute time, or a
+multiple of it), and the run's executor (``executors/``) decides what the robot does
+meanwhile and how chunks become commands: hold still (``hold``), keep running the old chunk
+(``async``), ensemble (``ensemble``), blend (``blend``) or inpaint (``rtc``). At a step with
+no command the robot is sent its suite's hold action (``Suite.hold_action``: position
+control keeps its targets, delta end-effector control a zero motion). A slow policy so
+loses control steps exactly as it would on a robot.
 """
 
 from __future__ import annotations
@@ -23,6 +23,8 @@ from typing import Any, Protocol
 import numpy as np
 
 from .errors import SettingError
+from .executors import Executor, ExecutorSpec, parse_executor
+from .latency import LatencyModel, parse_latency
 from .policies.base import PolicyTraits, TaskSpec, traits_of
 
 TIMING_MODES = ("sync", "simulated")
@@ -32,31 +34,80 @@ DEFAULT_STEP_CAP = 100_000
 
 @dataclass(frozen=True)
 class Timing:
-    """How the simulation and the policy share time. ``latency_ms`` and ``continue_chunk``
-    belong to simulated timing alone; setting either in sync mode is an error."""
+    """How the simulation and the policy share time: an executor (``executor``, a spec such
+    as ``async`` or ``blend:aggregate=latest_only``) and, for every executor but ``sync``,
+    a latency model (``latency``, a spec such as ``ms:100`` or ``steps:2``; default the
+    measured latency).
+
+    The settings of earlier versions still work: ``mode="simulated"`` alone is the ``hold``
+    executor, with ``continue_chunk`` the ``async`` one, and ``latency_ms=X`` is
+    ``latency="ms:X"``. After construction ``mode``, ``latency_ms`` and ``continue_chunk``
+    describe the chosen timing in those terms (the results' columns)."""
 
     mode: str = "sync"
-    latency_ms: float | None = None  # simulated mode: fixed latency; None: the measured one
-    continue_chunk: bool = False
+    latency_ms: float | None = None  # a fixed latency (latency="ms:X")
+    continue_chunk: bool = False  # the async executor
     warmup_calls: int = 3  # per episode, executed but left out of the latency statistics
+    executor: str = ""  # "": sync, or hold / async in simulated mode
+    latency: str = ""  # "": the fixed latency_ms, else the measured latency
 
     def __post_init__(self):
         if self.mode not in TIMING_MODES:
             raise SettingError("timing", f"must be one of {TIMING_MODES}, got {self.mode!r}")
+        explicit = bool(self.executor)
         if self.latency_ms is not None:
-            if self.mode != "simulated":
+            if self.mode != "simulated" and not explicit:
                 raise SettingError("latency_ms", "applies to simulated timing only")
             if not math.isfinite(self.latency_ms) or self.latency_ms < 0:
                 raise SettingError("latency_ms", f"must be a finite number >= 0, got "
                                                  f"{self.latency_ms}")
-        if self.continue_chunk and self.mode != "simulated":
+            if self.latency and parse_latency(self.latency).fixed_ms != self.latency_ms:
+                raise SettingError("latency", f"and latency_ms={self.latency_ms:g} both set "
+                                              "the latency; give one")
+        if self.continue_chunk and self.mode != "simulated" and not explicit:
             raise SettingError("continue_chunk", "applies to simulated timing only")
         if self.warmup_calls < 0:
             raise SettingError("warmup_calls", f"must be >= 0, got {self.warmup_calls}")
+        if explicit:
+            spec = parse_executor(self.executor)
+            if self.continue_chunk and spec.name != "async":
+                raise SettingError("continue_chunk", f"is the async executor, not "
+                                                     f"{spec.name}")
+            if self.mode == "simulated" and not spec.simulated:
+                raise SettingError("executor", f"{spec.name} makes the simulation wait "
+                                               "(sync timing), not simulated timing")
+        else:
+            spec = parse_executor("sync" if self.mode == "sync" else
+                                  "async" if self.continue_chunk else "hold")
+        model: LatencyModel | None = None
+        if spec.simulated:
+            model = parse_latency(self.latency or (f"ms:{self.latency_ms}"
+                                                   if self.latency_ms is not None
+                                                   else "measured"))
+        elif self.latency or self.latency_ms is not None:
+            raise SettingError("latency", f"does not apply to the {spec.name} executor "
+                                          "(the simulation waits for the policy)")
+        set_ = object.__setattr__
+        set_(self, "mode", "simulated" if spec.simulated else "sync")
+        set_(self, "executor", spec.spec)
+        set_(self, "latency", model.spec if model else "")
+        set_(self, "latency_ms", model.fixed_ms if model else None)
+        set_(self, "continue_chunk", spec.name == "async")
+        set_(self, "_executor", spec)
+        set_(self, "_latency", model)
 
     @property
     def simulated(self) -> bool:
         return self.mode == "simulated"
+
+    @property
+    def executor_spec(self) -> ExecutorSpec:
+        return self._executor  # type: ignore[attr-defined]
+
+    @property
+    def latency_model(self) -> LatencyModel | None:
+        """None in sync timing."""
+        return self._latency  # type: ignore[attr-defined]
 
 
 def count_terms(counts: dict[str, int], terms: dict[str, Any]) -> None:
@@ -71,6 +122,13 @@ def count_terms(counts: dict[str, int], terms: dict[str, Any]) -> None:
 
 class PolicyFault(Exception):
     """The policy misbehaved: it raised, or returned a non-finite or misshapen chunk."""
+
+
+class ExecutorFault(Exception):
+    """The executor raised: the episode ends with the error, the run goes on."""
+
+    def __init__(self, executor: Executor, error: Exception):
+        super().__init__(f"executor {executor.name!r} raised {type(error).__name__}: {error}")
 
 
 class Recorder(Protocol):
@@ -147,11 +205,13 @@ HoldAction = Callable[[Any, "np.ndarray | None"], np.ndarray]  # (env, last acti
 def run_episode(env: Any, policy: Any, env_id: str, seed: int, timing: Timing,
                 recorder: Recorder | None = None, reset_options: dict | None = None, *,
                 hold: HoldAction | None = None, traits: PolicyTraits | None = None,
-                step_cap: int | None = None) -> EpisodeOutcome:
+                step_cap: int | None = None, executor: Executor | None = None
+                ) -> EpisodeOutcome:
     """Roll ``policy`` out for one episode of ``env`` from ``reset(seed=seed,
     options=reset_options)``. ``hold`` is what the robot is sent at a step with no new
     command (default: the hold action of ``env_id``'s suite); ``traits`` the policy's
-    (default: read from it now). An env that has not ended the episode after ``step_cap``
+    (default: read from it now); ``executor`` the one ``timing`` names, built once by the
+    caller (default: built now). An env that has not ended the episode after ``step_cap``
     steps (default ``DEFAULT_STEP_CAP``) is stopped there, with an error.
 
     Never raises for a policy's misbehaviour: the episode ends and ``error`` says why.
@@ -162,6 +222,8 @@ def run_episode(env: Any, policy: Any, env_id: str, seed: int, timing: Timing,
         hold = suite_for(env_id).hold_action
     if traits is None:
         traits = traits_of(policy)
+    if executor is None:
+        executor = timing.executor_spec.build()
     outcome = EpisodeOutcome()
     start = time.perf_counter()
     raw = env.unwrapped
@@ -189,18 +251,13 @@ def run_episode(env: Any, policy: Any, env_id: str, seed: int, timing: Timing,
     dtype = env.action_space.dtype if env.action_space.dtype is not None else np.float32
     if np.dtype(dtype).kind == "f":
         dtype = np.float32  # continuous actions travel as float32, whatever the space says
-    simulated = timing.simulated and period > 0.0
-    continue_chunk = simulated and timing.continue_chunk
-
-    def delay_steps(latency_s: float) -> int:
-        if not simulated:
-            return 0
-        used = timing.latency_ms / 1000.0 if timing.latency_ms is not None else latency_s
-        return math.ceil(used / period - 1e-9)
+    model = timing.latency_model
+    # an env without a control rate has no time to lose: every delay is 0 steps
+    delays = model.episode(seed, period) if model is not None and period > 0.0 else None
 
     # This loop runs once per control step: its own cost is the harness overhead that
-    # benchmarks/harness_overhead.py measures, so the counters are locals and the common
-    # path (sync, chunk in hand) is a deque pop and the env step.
+    # benchmarks/harness_overhead.py measures, so the common path (a chunk in hand) is two
+    # executor calls and the env step.
     latencies = outcome.latencies_s
     # A policy with an observation history sees every observation, not only those it
     # acts on (Diffusion Policy's n_obs steps are consecutive control steps).
@@ -216,49 +273,62 @@ def run_episode(env: Any, policy: Any, env_id: str, seed: int, timing: Timing,
 
     clock = time.perf_counter
     env_step = env.step
-    chunk = np.empty((0, *shape), dtype=dtype)  # the chunk being executed...
-    next_row = 0  # ...and the index of its next action
-    previous: list[np.ndarray] = []  # continue_chunk: the older chunk's remainder, reversed
-    delay_left = 0  # simulated: control steps still to pass before the new chunk starts
+    wants, call, receive, act = executor.wants, executor.infer, executor.receive, \
+        executor.action
+    called = "infer" if executor.needs is None else f"infer or policy.{executor.needs}"
+    busy_until = 0  # the step at which the call in flight is ready
+    expected = 0  # the next call's delay, as far as it is known before the call
     last_action: np.ndarray | None = None
     done = False
     steps = during = 0
     env_time = total = 0.0
     best = -math.inf
     try:
+        executor.reset()
         try:
             policy.reset(task)
         except Exception as error:  # noqa: BLE001 - any policy fault becomes a row
             raise PolicyFault(f"policy.reset raised {type(error).__name__}: {error}") from None
         if observe is not None:
             show(obs)
-        expected_delay = delay_steps(0.0)
+        if delays is not None:
+            expected = delays.expected()
         while not done:
-            if not delay_left and (next_row == len(chunk) or (
-                    continue_chunk and len(chunk) - next_row <= expected_delay)):
+            try:
+                start_call = steps >= busy_until and wants(steps, expected)
+            except Exception as error:  # noqa: BLE001 - an executor's fault: this episode
+                raise ExecutorFault(executor, error) from None
+            if start_call:
                 began = clock()
                 try:
-                    output = policy.infer(obs)
+                    output = call(policy, obs, steps, expected)
                 except Exception as error:  # noqa: BLE001
                     raise PolicyFault(
-                        f"policy.infer raised {type(error).__name__}: {error}") from None
+                        f"policy.{called} raised {type(error).__name__}: {error}") from None
                 latency = clock() - began
                 latencies.append(latency)
                 if served:
                     outcome.server_s.append(policy.last_compute_s)
                 if recorder is not None:
                     recorder.on_infer(steps, latency)
-                if simulated:
-                    expected_delay = delay_left = delay_steps(latency)
-                    previous = list(chunk[next_row:][::-1]) if continue_chunk else []
-                chunk, next_row = check_chunk(output, shape, dtype), 0
-            if delay_left:  # the policy is still thinking: the robot does not wait
-                delay_left -= 1
+                chunk = check_chunk(output, shape, dtype)
+                delay = 0
+                if delays is not None:
+                    delay = delays.delay(latency)
+                    expected = delays.expected()
+                busy_until = steps + delay
+                try:
+                    receive(chunk, steps, delay)
+                except Exception as error:  # noqa: BLE001
+                    raise ExecutorFault(executor, error) from None
+            try:
+                action = act(steps)
+            except Exception as error:  # noqa: BLE001
+                raise ExecutorFault(executor, error) from None
+            if action is None:  # no command for this step: the robot holds
+                action = hold(env, last_action)
+            if steps < busy_until:  # the policy is still thinking: the robot does not wait
                 during += 1
-                action = previous.pop() if previous else hold(env, last_action)
-            else:
-                action = chunk[next_row]
-                next_row += 1
             began = clock()
             obs, reward, terminated, truncated, info = env_step(action)
             env_time += clock() - began
@@ -287,7 +357,7 @@ def run_episode(env: Any, policy: Any, env_id: str, seed: int, timing: Timing,
             if observe is not None and not done:
                 show(obs)
         outcome.success_at_end = bool(steps and info.get("is_success"))
-    except PolicyFault as fault:
+    except (PolicyFault, ExecutorFault) as fault:
         outcome.error = str(fault)
         outcome.success = False
     except Exception as error:  # noqa: BLE001 - the env failing is recorded, not fatal

@@ -53,6 +53,8 @@ class Plan:
             "timing_mode": timing.mode,
             "latency_ms_fixed": timing.latency_ms if timing.simulated else None,
             "continue_chunk": timing.continue_chunk if timing.simulated else None,
+            "executor": timing.executor,
+            "latency_model": timing.latency,
             "policy_kwargs": _json(config.policy_kwargs),
             "max_steps": config.max_steps,
         }

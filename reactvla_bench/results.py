@@ -44,6 +44,8 @@ SETTINGS = [
     "server_ms_mean",  # a served policy: the server's own compute time per call
     "transport_ms_mean",  # a served policy: end-to-end latency less server time, per call
     "reference",  # 1: the policy is a reference point (hold, random...), not a method
+    "executor",  # how chunks became commands (sync, hold, async, ensemble, blend, rtc...)
+    "latency_model",  # simulated timing: the latency model (ms:100, steps:2, measured...)
 ]
 SCORES = [  # beside the cumulative reward: scores that compare across horizons and tasks
     "normalised_return",  # R / (T r_max): T the step limit, r_max the top per-step reward
@@ -64,7 +66,22 @@ TIMING_COLUMNS = {
 # What identifies an episode's result: the same key means the same (deterministic) episode.
 RESUME_KEY = ("env_id", "policy", "checkpoint_digest", "seed", "timing_mode",
               "latency_ms_fixed", "continue_chunk", "policy_kwargs", "env_kwargs", "max_steps",
-              "task_id", "init_state_id", "protocol")
+              "task_id", "init_state_id", "protocol", "executor", "latency_model")
+
+
+def legacy_timing(row: Mapping[str, str]) -> tuple[str, str]:
+    """The executor and latency model of a row written before those columns existed, as
+    its timing columns describe them: sync; simulated, the hold executor at the fixed or
+    measured latency; with continue_chunk, an executor this version no longer has (the old
+    chunk kept running and the new one started at its first action), named so that no new
+    row takes its place."""
+    if (row.get("timing_mode") or "sync") == "sync":
+        return "sync", ""
+    fixed = row.get("latency_ms_fixed") or ""
+    latency = f"ms:{float(fixed):g}" if fixed else "measured"
+    if row.get("continue_chunk") == "1":
+        return "continue-chunk-v0", latency
+    return "hold", latency
 
 
 def resume_key(row: Mapping[str, Any]) -> tuple[str, ...]:
@@ -326,6 +343,8 @@ def _parse(path: Path, data: bytes) -> tuple[list[str], list[dict[str, str]]]:
                             raise ResultsFileError(
                                 f"{path}, line {reader.line_num}: {column} is {value[:40]!r}, "
                                 "not a number") from None
+                if "executor" not in row:
+                    row["executor"], row["latency_model"] = legacy_timing(row)
                 rows.append({column: row.get(column, "") for column in COLUMNS})
     except csv.Error as error:
         raise ResultsFileError(f"{path}, line {reader.line_num}: not CSV ({error})") from None

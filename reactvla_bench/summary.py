@@ -17,13 +17,25 @@ def _floats(rows: Iterable[Mapping[str, str]], column: str) -> list[float]:
     return [float(row[column]) for row in rows if row.get(column, "") not in ("", None)]
 
 
+def latency_label(spec: str) -> str:
+    """A latency model's spec in words: ``ms:100`` -> ``100 ms``, ``steps:2`` -> ``2 steps``."""
+    kind, _, value = spec.partition(":")
+    if kind == "ms":
+        return f"{value} ms"
+    if kind == "steps":
+        return f"{value} step{'s' if value != '1' else ''}"
+    if kind == "scale":
+        return f"measured latency x{value}"
+    return {"measured": "measured latency", "": "measured latency"}.get(kind, spec)
+
+
 def timing_label(row: Mapping[str, str]) -> str:
-    """'' for the usual synchronous evaluation, else how the simulated latency was set."""
-    if (row.get("timing_mode") or "sync") == "sync":
+    """'' for the usual synchronous evaluation, else the executor and the simulated
+    latency: ``simulated 100 ms, hold``."""
+    executor = row.get("executor") or ""
+    if (row.get("timing_mode") or "sync") == "sync" and executor in ("", "sync"):
         return ""
-    fixed = row.get("latency_ms_fixed", "")
-    label = f"simulated {fixed} ms" if fixed else "simulated, measured latency"
-    return label + (", chunk continues" if row.get("continue_chunk") == "1" else "")
+    return f"simulated {latency_label(row.get('latency_model') or '')}, {executor or 'hold'}"
 
 
 def kwargs_label(row: Mapping[str, str]) -> str:
@@ -78,7 +90,7 @@ class Aggregate:
     env_id: str
     policy: str
     checkpoint: str
-    timing: str  # "" for sync, else e.g. "simulated 100 ms"
+    timing: str  # "" for sync, else e.g. "simulated 100 ms, hold"
     kwargs: str  # the policy overrides, e.g. "sampler=ddim, inference_steps=10"
     protocol: str  # the suite's evaluation protocol, where it has several; "" elsewhere
     max_steps: str  # the step limit the run chose ("" for the env's own)

@@ -1,0 +1,97 @@
+"""Execution strategies (``--executor``): how a policy's chunks become commands while the
+simulation runs on. The contract is in ``base.py``; the built-in strategies are
+
+- ``sync``: the simulation waits for the policy (latency does not apply);
+- ``hold``: the robot holds while the policy thinks, a chunk starts from its first action;
+- ``async``: the old chunk keeps running, the new one starts at the action meant for now;
+- ``ensemble``: ACT's temporal ensembling;
+- ``blend``: LeRobot asynchronous inference's aggregation;
+- ``rtc``: real-time chunking, for policies that generate by flow or diffusion.
+
+A spec is ``NAME`` or ``NAME:key=value,key=value`` (``blend:aggregate=latest_only``,
+``rtc:horizon=4``); values are Python literals where they parse as one. Another package adds
+an executor with a line of its ``pyproject.toml``::
+
+    [project.entry-points."reactvla_bench.executors"]
+    mine = "my_package.executors:MyExecutor"
+"""
+
+from __future__ import annotations
+
+import ast
+from dataclasses import dataclass, field
+from importlib.metadata import entry_points
+from typing import Any
+
+from ..errors import SettingError
+from .base import Executor
+from .chunking import AsyncExecutor, BlendExecutor, EnsembleExecutor, HoldExecutor, SyncExecutor
+from .rtc import RTCExecutor
+
+EXECUTOR_GROUP = "reactvla_bench.executors"
+BUILTIN: dict[str, type[Executor]] = {
+    cls.name: cls for cls in (SyncExecutor, HoldExecutor, AsyncExecutor, EnsembleExecutor,
+                              BlendExecutor, RTCExecutor)}
+
+__all__ = ["BUILTIN", "EXECUTOR_GROUP", "Executor", "ExecutorSpec", "executor_names",
+           "parse_executor"]
+
+
+def _installed() -> dict[str, Any]:
+    return {point.name: point for point in entry_points(group=EXECUTOR_GROUP)}
+
+
+def executor_names() -> list[str]:
+    return sorted(set(BUILTIN) | set(_installed()))
+
+
+def executor_class(name: str) -> type[Executor]:
+    if name in BUILTIN:
+        return BUILTIN[name]
+    points = _installed()
+    if name not in points:
+        raise SettingError("executor", f"must be one of {', '.join(executor_names())}, got "
+                                       f"{name!r}")
+    try:
+        return points[name].load()
+    except Exception as error:  # noqa: BLE001 - another package's fault, one line
+        raise SettingError("executor", f"{name!r} ({points[name].value}) cannot be loaded: "
+                                       f"{type(error).__name__}: {error}") from None
+
+
+@dataclass(frozen=True)
+class ExecutorSpec:
+    """A parsed ``--executor`` spec: its name, options and canonical text (``spec``, the
+    results' ``executor`` column). ``build()`` makes an executor (once per player)."""
+
+    name: str
+    options: dict[str, Any] = field(default_factory=dict)
+    spec: str = ""
+    simulated: bool = True
+
+    def build(self) -> Executor:
+        try:
+            return executor_class(self.name)(**self.options)
+        except (TypeError, ValueError) as error:
+            raise SettingError("executor", f"{self.spec}: {error}") from None
+
+
+def parse_executor(spec: str) -> ExecutorSpec:
+    """The ``ExecutorSpec`` of ``spec``, checked by building one; SettingError, one line,
+    for a spec that cannot be."""
+    name, _, text = spec.strip().partition(":")
+    options: dict[str, Any] = {}
+    for item in filter(None, (part.strip() for part in text.split(","))):
+        key, sep, value = item.partition("=")
+        if not sep or not key.isidentifier():
+            raise SettingError("executor", f"options are key=value, got {item!r} in {spec!r}")
+        try:
+            options[key] = ast.literal_eval(value)
+        except (ValueError, SyntaxError):
+            options[key] = value
+    canonical = name + (":" + ",".join(f"{k}={options[k]}" for k in sorted(options))
+                        if options else "")
+    cls = executor_class(name)
+    parsed = ExecutorSpec(name, options, canonical, simulated=bool(cls.simulated))
+    parsed.build()  # an option it does not take fails now, in one line
+    return parsed

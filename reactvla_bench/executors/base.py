@@ -1,0 +1,69 @@
+"""The executor contract: how the chunks a policy returns become one command per control
+step while the simulation runs on (docs/architecture.md, "Latency and execution").
+
+The harness owns time. At control step ``t``, when no call is in flight, it asks the
+executor whether to start one (``wants``); if so it calls the policy through the executor
+(``infer``), gets the call's delay ``d`` from the latency model and hands the chunk back
+(``receive``): it was computed from the observation of step ``t`` (its action ``j`` is meant
+for step ``t + j``) and is ready at step ``t + d``, before that step's command is chosen.
+Then, every step, ``action(t)`` is the command; ``None`` sends the suite's hold action.
+Only one call is in flight at a time, as on a robot with one accelerator.
+
+An executor is a class whose keyword arguments are its options; ``reset`` is called before
+each episode. Executors register under the entry-point group ``reactvla_bench.executors``
+(``reactvla_bench/executors/__init__.py``), as policies do.
+"""
+
+from __future__ import annotations
+
+from typing import Any, ClassVar
+
+import numpy as np
+
+
+class Executor:
+    """Base of the executors: options, the chunk in flight and the refusal of policies
+    that lack what the executor needs."""
+
+    name: ClassVar[str] = ""
+    # False for ``sync`` alone: the simulation waits for the policy (no latency applies)
+    simulated: ClassVar[bool] = True
+    # the policy method the executor calls besides ``infer`` (rtc: "infer_guided")
+    needs: ClassVar[str | None] = None
+
+    def __init__(self, **options: Any):
+        if options:
+            raise TypeError(f"executor {self.name!r} takes no option "
+                            f"{', '.join(sorted(options))}")
+
+    def check_policy(self, policy: Any, policy_name: str) -> None:
+        """ValueError, one line, when ``policy`` cannot be run by this executor."""
+        if self.needs and not callable(getattr(policy, self.needs, None)):
+            raise ValueError(
+                f"executor {self.name!r} needs a policy with {self.needs}() (one that "
+                f"generates its chunks by flow or diffusion: reactvla, diffusion); "
+                f"{policy_name!r} has none")
+
+    def reset(self) -> None:
+        self._pending: tuple[int, int, np.ndarray] | None = None  # (ready at, origin, chunk)
+
+    # The three calls of the loop; see the module's docstring.
+    def wants(self, t: int, expected_delay: int) -> bool:
+        raise NotImplementedError
+
+    def infer(self, policy: Any, obs: dict, t: int, expected_delay: int) -> Any:
+        return policy.infer(obs)
+
+    def receive(self, chunk: np.ndarray, t: int, delay: int) -> None:
+        self._pending = (t + delay, t, chunk)
+
+    def action(self, t: int) -> np.ndarray | None:
+        raise NotImplementedError
+
+    def _arrived(self, t: int) -> tuple[int, np.ndarray] | None:
+        """The pending chunk as (origin, chunk) once step ``t`` reaches its ready step."""
+        pending = self._pending
+        if pending is None or t < pending[0]:
+            return None
+        self._pending = None
+        return pending[1], pending[2]

@@ -1,0 +1,201 @@
+"""The executors that need nothing of the policy but its chunks: ``sync``, ``hold``,
+``async``, ``ensemble`` (ACT's temporal ensembling) and ``blend`` (LeRobot asynchronous
+inference's aggregation). ``rtc`` is in ``rtc.py``.
+"""
+
+from __future__ import annotations
+
+import math
+from typing import Any
+
+import numpy as np
+
+from .base import Executor
+
+
+class HoldExecutor(Executor):
+    """``hold``: a chunk is executed whole, from its first action; the next call starts
+    when it runs out, and the robot holds while the policy thinks (the simulated timing of
+    earlier versions)."""
+
+    name = "hold"
+
+    def reset(self) -> None:
+        super().reset()
+        self._chunk: np.ndarray | None = None
+        self._next = 0
+
+    def wants(self, t: int, expected_delay: int) -> bool:
+        return self._pending is None and (self._chunk is None or self._next >= len(self._chunk))
+
+    def action(self, t: int) -> np.ndarray | None:
+        arrived = self._arrived(t)
+        if arrived is not None:
+            self._chunk, self._next = arrived[1], 0
+        chunk = self._chunk
+        if chunk is None or self._next >= len(chunk):
+            return None
+        self._next += 1
+        return chunk[self._next - 1]
+
+
+class SyncExecutor(HoldExecutor):
+    """``sync``: the simulation waits for the policy, as every benchmark does; latency does
+    not apply."""
+
+    name = "sync"
+    simulated = False
+
+
+class AsyncExecutor(Executor):
+    """``async`` (naive asynchronous execution): the next call starts when no more actions
+    are left of the current chunk than the call's expected delay, or, with ``horizon=s``,
+    once the chunk's action ``s`` is next (RTC's execution horizon: the cadence of the
+    Kinetix benchmark's "naive" method). The old chunk keeps running while the call
+    computes, and the new chunk, computed from the observation of step ``t`` and ready at
+    ``t + d``, starts at its action ``d``, the one meant for that step (its last, for a
+    chunk of no more than d actions). Where the old chunk runs out first, the robot
+    holds. At zero latency (and no ``horizon``) this is ``sync``."""
+
+    name = "async"
+
+    def __init__(self, horizon: int | None = None, **options: Any):
+        super().__init__(**options)
+        if horizon is not None and (not isinstance(horizon, int) or isinstance(horizon, bool)
+                                    or horizon < 1):
+            raise ValueError(f"{self.name} horizon must be a whole number >= 1, got "
+                             f"{horizon!r}")
+        self.horizon = horizon
+
+    def reset(self) -> None:
+        super().reset()
+        self._chunk: np.ndarray | None = None
+        self._next = 0
+
+    def wants(self, t: int, expected_delay: int) -> bool:
+        if self._pending is not None:
+            return False
+        chunk = self._chunk
+        if chunk is None:
+            return True
+        if self.horizon is not None:
+            return self._next >= min(self.horizon, len(chunk))
+        return len(chunk) - self._next <= expected_delay
+
+    def action(self, t: int) -> np.ndarray | None:
+        arrived = self._arrived(t)
+        if arrived is not None:
+            origin, chunk = arrived
+            self._chunk, self._next = chunk, min(t - origin, len(chunk) - 1)
+        chunk = self._chunk
+        if chunk is None or self._next >= len(chunk):
+            return None
+        self._next += 1
+        return chunk[self._next - 1]
+
+
+# ACT's temporal ensembling: w_i = exp(-m i), i = 0 the oldest prediction, m = 0.01
+# (tonyzhaozh/act, imitate_episodes.py: k = 0.01; exp_weights normalised to sum 1).
+ACT_M = 0.01
+
+
+class EnsembleExecutor(Executor):
+    """``ensemble``: ACT's temporal ensembling. A call starts at every step at which none
+    is in flight, and the command for step ``t`` is the weighted mean of every arrived
+    chunk's action meant for ``t``, with weights ``exp(-m i)`` (``i = 0`` the oldest
+    prediction, ``m`` = ACT's 0.01). At zero latency and chunks of one action this is
+    ``sync``."""
+
+    name = "ensemble"
+
+    def __init__(self, m: float = ACT_M, **options: Any):
+        super().__init__(**options)
+        if not (isinstance(m, int | float) and math.isfinite(m)):
+            raise ValueError(f"ensemble m must be a finite number, got {m!r}")
+        self.m = float(m)
+
+    def reset(self) -> None:
+        super().reset()
+        self._chunks: list[tuple[int, np.ndarray]] = []  # (origin, chunk), oldest first
+
+    def wants(self, t: int, expected_delay: int) -> bool:
+        return self._pending is None
+
+    def action(self, t: int) -> np.ndarray | None:
+        arrived = self._arrived(t)
+        if arrived is not None:
+            self._chunks.append(arrived)
+        # chunks whose last action is for an earlier step are done with
+        self._chunks = [(o, c) for o, c in self._chunks if t - o < len(c)]
+        rows = [chunk[t - origin] for origin, chunk in self._chunks]
+        if not rows:
+            return None
+        if len(rows) == 1:
+            return rows[0]
+        weights = ensemble_weights(len(rows), self.m)
+        return np.tensordot(weights, np.stack(rows), axes=1).astype(rows[0].dtype)
+
+
+def ensemble_weights(count: int, m: float = ACT_M) -> np.ndarray:
+    """ACT's weights of ``count`` predictions for one step, the oldest first, summing to 1."""
+    weights = np.exp(-m * np.arange(count))
+    return weights / weights.sum()
+
+
+# LeRobot asynchronous inference (src/lerobot/async_inference/configs.py): the aggregate
+# functions that merge an incoming chunk's action with the queued one for the same step
+# (default weighted_average), and the client's default chunk_size_threshold (robot_client.py
+# sends an observation once qsize / chunk size <= threshold, the chunk size the largest
+# received so far).
+AGGREGATES = {
+    "weighted_average": lambda old, new: 0.3 * old + 0.7 * new,
+    "latest_only": lambda old, new: new,
+    "average": lambda old, new: 0.5 * old + 0.5 * new,
+    "conservative": lambda old, new: 0.7 * old + 0.3 * new,
+}
+LEROBOT_THRESHOLD = 0.5
+
+
+class BlendExecutor(Executor):
+    """``blend``: LeRobot's asynchronous inference. The queue holds an action per future
+    step; a call starts once the queue holds no more than ``threshold`` of the longest
+    chunk's length; when its chunk arrives (policy_server.py ``_aggregate_action_queues``),
+    its actions for steps already executed are dropped, those for queued steps are merged
+    with the queued ones by ``aggregate`` (``old``, ``new``), the rest are queued as they
+    are, and queued actions the chunk does not cover are dropped (the queue becomes the
+    chunk's). With ``latest_only`` and threshold 0 at zero latency this is ``sync``."""
+
+    name = "blend"
+
+    def __init__(self, aggregate: str = "weighted_average", threshold: float = LEROBOT_THRESHOLD,
+                 **options: Any):
+        super().__init__(**options)
+        if aggregate not in AGGREGATES:
+            raise ValueError(f"blend aggregate must be one of {', '.join(AGGREGATES)}, got "
+                             f"{aggregate!r}")
+        if not (isinstance(threshold, int | float) and 0.0 <= threshold <= 1.0):
+            raise ValueError(f"blend threshold must be in [0, 1], got {threshold!r}")
+        self.aggregate, self.threshold = AGGREGATES[aggregate], float(threshold)
+
+    def reset(self) -> None:
+        super().reset()
+        self._queue: dict[int, np.ndarray] = {}  # step -> action
+        self._size = 0  # the length of the chunks (the last one's)
+
+    def wants(self, t: int, expected_delay: int) -> bool:
+        if self._pending is not None:
+            return False
+        return not self._size or len(self._queue) <= self.threshold * self._size
+
+    def action(self, t: int) -> np.ndarray | None:
+        arrived = self._arrived(t)
+        if arrived is not None:
+            origin, chunk = arrived
+            self._size = max(self._size, len(chunk))
+            old_queue, queue = self._queue, {}
+            for j in range(max(t - origin, 0), len(chunk)):  # earlier ones: steps executed
+                new, old = chunk[j], old_queue.get(origin + j)
+                queue[origin + j] = new if old is None else \
+                    self.aggregate(old, new).astype(new.dtype)
+            self._queue = queue
+        return self._queue.pop(t, None)

@@ -1,0 +1,90 @@
+"""``rtc``: real-time chunking (Black, Galliker and Levine 2025, arXiv 2506.07339).
+
+While a chunk computes, the robot keeps executing the previous one; RTC generates the next
+chunk by guided inpainting so that it agrees with the previous chunk's actions for the
+steps it overlaps: fully for the first ``d`` (executed while it computes), with a weight
+that decays over the rest of the overlap. The executor does the bookkeeping and the
+weights (this module, torch-free); the policy does the guided sampling through its
+``infer_guided(obs, prefix, weights, max_guidance)`` method
+(``reactvla_bench/policies/common/guidance.py``).
+
+Formulas from the authors' benchmark, Physical-Intelligence/real-time-chunking-kinetix:
+``src/model.py`` (``get_prefix_weights``, ``FlowPolicy.realtime_action``) and
+``src/eval_flow.py`` (the loop, ``max_guidance_weight = 5.0``, the ``exp`` schedule).
+"""
+
+from __future__ import annotations
+
+import math
+from typing import Any
+
+import numpy as np
+
+from .chunking import AsyncExecutor
+
+SCHEDULES = ("exp", "linear", "ones", "zeros")
+MAX_GUIDANCE = 5.0  # eval_flow.py: max_guidance_weight (LeRobot's RTC config uses 10.0)
+
+
+def prefix_weights(start: int, end: int, total: int, schedule: str = "exp") -> np.ndarray:
+    """The soft mask over a chunk of ``total`` actions (model.py ``get_prefix_weights``):
+    1 for the first ``start`` (the delay d), decaying to 0 at ``end`` (the overlap with the
+    previous chunk, H - s in the paper), 0 from ``end`` on; ``start`` is lowered to ``end``
+    where it exceeds it. With start=2, end=6, total=10 and ``linear``:
+    1, 1, 4/5, 3/5, 2/5, 1/5, 0, 0, 0, 0; ``exp`` maps each w to w (e^w - 1) / (e - 1);
+    ``ones`` is 1 up to ``end``; ``zeros`` is 1 up to ``start`` (hard masking)."""
+    if schedule not in SCHEDULES:
+        raise ValueError(f"schedule must be one of {SCHEDULES}, got {schedule!r}")
+    start = min(start, end)
+    index = np.arange(total)
+    if schedule == "ones":
+        w = np.ones(total)
+    elif schedule == "zeros":
+        w = (index < start).astype(np.float64)
+    else:
+        w = np.clip((start - 1 - index) / (end - start + 1) + 1, 0.0, 1.0)
+        if schedule == "exp":
+            w = w * np.expm1(w) / (math.e - 1)
+    return np.where(index >= end, 0.0, w)
+
+
+def guidance_weight(tau: float, max_guidance: float = MAX_GUIDANCE) -> float:
+    """RTC's guidance weight at flow time ``tau`` (0 noise, 1 data): min(beta,
+    (1 - tau) / tau * (tau^2 + (1 - tau)^2) / (1 - tau)^2), beta at tau = 0
+    (model.py ``realtime_action``: inv_r2, c = nan_to_num((1 - t) / t, posinf=beta))."""
+    if tau <= 0.0:
+        return max_guidance
+    if tau >= 1.0:
+        return 0.0
+    inv_r2 = (tau ** 2 + (1 - tau) ** 2) / (1 - tau) ** 2
+    return min((1 - tau) / tau * inv_r2, max_guidance)
+
+
+class RTCExecutor(AsyncExecutor):
+    """``rtc``: when the next call starts (as ``async``: d steps before the chunk ends, or
+    with ``horizon=s`` once its action s is next), the rest of the current chunk is the
+    prefix the new one is guided towards, weighted by ``prefix_weights(d, len(prefix),
+    len(prefix), schedule)``, d the call's expected delay; the new chunk starts at its
+    action d. The first chunk of an episode is sampled unguided. At zero latency (and no
+    ``horizon``) there is no prefix and this is ``sync``."""
+
+    name = "rtc"
+    needs = "infer_guided"
+
+    def __init__(self, horizon: int | None = None, beta: float = MAX_GUIDANCE,
+                 schedule: str = "exp", **options: Any):
+        super().__init__(horizon=horizon, **options)
+        if not (isinstance(beta, int | float) and math.isfinite(beta) and beta >= 0):
+            raise ValueError(f"rtc beta must be a finite number >= 0, got {beta!r}")
+        if schedule not in SCHEDULES:
+            raise ValueError(f"rtc schedule must be one of {', '.join(SCHEDULES)}, got "
+                             f"{schedule!r}")
+        self.beta, self.schedule = float(beta), schedule
+
+    def infer(self, policy: Any, obs: dict, t: int, expected_delay: int) -> Any:
+        chunk = self._chunk
+        if chunk is None or self._next >= len(chunk):
+            return policy.infer(obs)
+        prefix = chunk[self._next:]  # the actions planned for steps t, t + 1, ...
+        weights = prefix_weights(expected_delay, len(prefix), len(prefix), self.schedule)
+        return policy.infer_guided(obs, prefix, weights.astype(np.float32), self.beta)
