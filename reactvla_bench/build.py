@@ -118,7 +118,7 @@ class Player:
                 "takes an env's own observations, such as --policy sb3")
         self.executor = config.timing.executor_spec.build()
         try:
-            self.executor.check_policy(self.policy, config.policy)
+            self.executor.check_policy(self.traits, config.policy)
         except ValueError as error:
             raise SetupError(str(error)) from None
         self.env: gym.Env | None = None

@@ -144,6 +144,7 @@ FLAGS = {"episodes": "--episodes", "workers": "--workers", "max_steps": "--max-s
          "seed": "--seed", "task_ids": "--task-ids", "timing": "--timing",
          "latency_ms": "--latency-ms", "continue_chunk": "--continue-chunk",
          "warmup_calls": "--warmup-calls", "record_episodes": "--record-episodes",
+         "executor": "--executor", "latency": "--latency",
          "env_kwargs": "--env-kwargs", "policy_kwargs": "--policy-kwargs"}
 
 
@@ -152,16 +153,28 @@ def setting_error(error: SettingError) -> UsageError:
     return UsageError(f"{FLAGS.get(error.setting, error.setting)} {error.problem}")
 
 
-def cmd_run(args: argparse.Namespace) -> int:
-    import time
+def config_from(args: argparse.Namespace, env_id: str, timing) -> "RunConfig":
+    """The ``RunConfig`` of ``run``'s options (``sweep`` takes them too) with ``timing``."""
+    from .evaluate import RunConfig
 
-    from tqdm import tqdm
+    try:
+        return RunConfig(
+            policy=args.policy, env_id=env_id, out=args.out, checkpoint=args.checkpoint,
+            episodes=args.episodes, seed=args.seed, task_ids=parse_task_ids(args.task_ids),
+            workers=args.workers, device=args.device, max_steps=args.max_steps, timing=timing,
+            env_kwargs=parse_key_values(args.env_kwargs, "--env-kwargs"),
+            policy_kwargs=policy_kwargs_of(args),
+            video_dir=args.video, rerun_dir=args.record_rerun,
+            record_episodes=args.record_episodes, retry_errors=args.retry_errors,
+            replay_stale=args.replay_stale,
+        )
+    except SettingError as error:
+        raise setting_error(error) from None
 
-    from .evaluate import PlanStatus, RunConfig, SetupError, evaluate
-    from .harness import Timing
+
+def check_run_args(args: argparse.Namespace) -> str:
+    """The checks of ``run``'s options that need no config; the env id."""
     from .registry import UnknownPolicyError, policy_factory
-    from .results import ResultsFileError
-    from .summary import aggregate, summary_table
 
     env_id = check_env_id(args.env)
     try:
@@ -174,21 +187,25 @@ def cmd_run(args: argparse.Namespace) -> int:
         require("imageio_ffmpeg", "--video", "video")
     if args.record_rerun:
         require("rerun", "--record-rerun", "rerun")
+    return env_id
+
+
+def make_timing(**settings):
+    from .harness import Timing
+
     try:
-        config = RunConfig(
-            policy=args.policy, env_id=env_id, out=args.out, checkpoint=args.checkpoint,
-            episodes=args.episodes, seed=args.seed, task_ids=parse_task_ids(args.task_ids),
-            workers=args.workers, device=args.device, max_steps=args.max_steps,
-            timing=Timing(mode=args.timing, latency_ms=args.latency_ms,
-                          continue_chunk=args.continue_chunk, warmup_calls=args.warmup_calls),
-            env_kwargs=parse_key_values(args.env_kwargs, "--env-kwargs"),
-            policy_kwargs=policy_kwargs_of(args),
-            video_dir=args.video, rerun_dir=args.record_rerun,
-            record_episodes=args.record_episodes, retry_errors=args.retry_errors,
-            replay_stale=args.replay_stale,
-        )
+        return Timing(**settings)
     except SettingError as error:
         raise setting_error(error) from None
+
+
+def play_with_progress(config, label: str = ""):
+    """``evaluate(config)`` with a progress bar and the notes of a resumed run; the report.
+    UsageError for a run that cannot be set up."""
+    from tqdm import tqdm
+
+    from .evaluate import PlanStatus, SetupError, evaluate
+    from .results import ResultsFileError
 
     bars: list[tqdm] = []  # made once env and policy are built, so setup errors print alone
     rewards: list[float] = []
@@ -197,13 +214,13 @@ def cmd_run(args: argparse.Namespace) -> int:
     def on_plan(status: PlanStatus) -> None:
         if status.stale:
             print(f"note: {status.stale} of the {status.total} planned episodes are in "
-                  f"{args.out} from another version ({status.stale_versions}); they count "
+                  f"{config.out} from another version ({status.stale_versions}); they count "
                   "as done (--replay-stale plays them again)", file=sys.stderr)
         if status.retried:
             print(f"retrying {status.retried} episodes whose rows hold an error",
                   file=sys.stderr)
         bars.append(tqdm(total=status.total, initial=status.done, unit="ep",
-                         desc=f"{config.policy} on {env_id}"))
+                         desc=f"{config.policy} on {config.env_id}{label}"))
 
     def on_row(row: dict) -> None:
         bar = bars[-1]
@@ -213,10 +230,9 @@ def cmd_run(args: argparse.Namespace) -> int:
         bar.set_postfix(reward=f"{sum(rewards) / len(rewards):.1f}",
                         success=f"{sum(successes) / len(successes):.0%}")
 
-    started = time.perf_counter()
     previous = signal.signal(signal.SIGTERM, _interrupt)  # a kill stops as Ctrl-C does
     try:
-        report = evaluate(config, on_row=on_row, on_plan=on_plan)
+        return evaluate(config, on_row=on_row, on_plan=on_plan)
     except SettingError as error:
         raise setting_error(error) from None
     except (SetupError, ResultsFileError, ValueError) as error:  # e.g. a foreign CSV
@@ -225,6 +241,36 @@ def cmd_run(args: argparse.Namespace) -> int:
         signal.signal(signal.SIGTERM, previous)
         for bar in bars:
             bar.close()
+
+
+def problems_of(reports) -> list[str]:
+    """What a finished run (or sweep) must say on stderr: errors and missing rows."""
+    rows = [row for report in reports for row in report.rows]
+    errors = [row for report in reports for row in report.errors]
+    missing = sum(report.missing for report in reports)
+    problems = []
+    if errors:
+        first = errors[0]
+        problems.append(f"{len(errors)} of {len(rows)} episodes ended in an error "
+                        f"(the first, seed {first['seed']}: {first['error'][:300]}); "
+                        "--retry-errors plays them again")
+    if missing:
+        problems.append(f"{missing} planned episodes have no row")
+    return problems
+
+
+def cmd_run(args: argparse.Namespace) -> int:
+    import time
+
+    from .summary import aggregate, summary_table
+
+    env_id = check_run_args(args)
+    timing = make_timing(mode=args.timing, latency_ms=args.latency_ms,
+                         continue_chunk=args.continue_chunk, warmup_calls=args.warmup_calls,
+                         executor=args.executor or "", latency=args.latency or "")
+    config = config_from(args, env_id, timing)
+    started = time.perf_counter()
+    report = play_with_progress(config)
     elapsed = time.perf_counter() - started
     rows = report.rows
     print(summary_table(aggregate(rows)))
@@ -247,14 +293,83 @@ def cmd_run(args: argparse.Namespace) -> int:
         print("interrupted: every finished episode is saved; run again to resume",
               file=sys.stderr)
         return 130
-    problems = []
-    if report.errors:
-        first = report.errors[0]
-        problems.append(f"{len(report.errors)} of {len(rows)} episodes ended in an error "
-                        f"(the first, seed {first['seed']}: {first['error'][:300]}); "
-                        "--retry-errors plays them again")
-    if report.missing:
-        problems.append(f"{report.missing} planned episodes have no row")
+    problems = problems_of([report])
+    for problem in problems:
+        print(f"reactvla-bench: {problem}", file=sys.stderr)
+    return EXIT_INCOMPLETE if problems else 0
+
+
+def parse_points(text: str | None, option: str, whole: bool = False) -> list[float]:
+    """``"0,20,50"`` -> ``[0.0, 20.0, 50.0]``; each a number >= 0 (whole for steps)."""
+    if text is None:
+        return []
+    points = []
+    for item in filter(None, (part.strip() for part in text.split(","))):
+        try:
+            value = float(item)
+        except ValueError:
+            raise UsageError(f"{option} expects comma-separated numbers, got {item!r}") from None
+        if not value >= 0 or value == float("inf") or (whole and value != int(value)):
+            kind = "whole numbers" if whole else "numbers"
+            raise UsageError(f"{option} expects {kind} >= 0, got {item}")
+        points.append(value)
+    if not points:
+        raise UsageError(f"{option} names no point")
+    return points
+
+
+def sweep_points(args: argparse.Namespace) -> list[str]:
+    """The latency specs of a sweep, in the order given: --latency-ms, --delay-steps, then
+    --latency."""
+    points = [f"ms:{value:g}" for value in parse_points(args.latency_ms, "--latency-ms")]
+    points += [f"steps:{int(value)}" for value in
+               parse_points(args.delay_steps, "--delay-steps", whole=True)]
+    points += list(args.latency or [])
+    if not points:
+        raise UsageError("a sweep needs latency points: --latency-ms 0,20,50 and/or "
+                         "--delay-steps 0,1,2 (or --latency SPEC ...)")
+    if len(set(points)) < len(points):
+        raise UsageError(f"the sweep names a latency point twice: {', '.join(points)}")
+    return points
+
+
+def cmd_sweep(args: argparse.Namespace) -> int:
+    """Every executor at every latency point, on the same seeds; one CSV, resumable."""
+    import time
+
+    from .summary import aggregate, summary_table
+
+    env_id = check_run_args(args)
+    points = sweep_points(args)
+    runs = []
+    for executor in args.executor:
+        spec_points = [""] if executor.partition(":")[0] == "sync" else points
+        for point in spec_points:
+            timing = make_timing(executor=executor, latency=point,
+                                 warmup_calls=args.warmup_calls)
+            runs.append((timing, config_from(args, env_id, timing)))
+    if args.workers > 1 and any(not t.latency_model or not t.latency_model.deterministic
+                                for t, _ in runs if t.simulated):
+        print("note: measured latencies depend on the machine and its load: such points "
+              "are not reproducible (ms:, steps: and profile: points are)", file=sys.stderr)
+    started = time.perf_counter()
+    reports = []
+    for timing, config in runs:
+        label = f" [{timing.executor}" + (f", {timing.latency}]" if timing.latency else "]")
+        report = play_with_progress(config, label)
+        reports.append(report)
+        if report.interrupted:
+            print("interrupted: every finished episode is saved; run again to resume",
+                  file=sys.stderr)
+            return 130
+    elapsed = time.perf_counter() - started
+    rows = [row for report in reports for row in report.rows]
+    print(summary_table(aggregate(rows)))
+    played = sum(report.played for report in reports)
+    print(f"{len(runs)} points ({len(args.executor)} executor(s) x {len(points)} latencies), "
+          f"{played} episodes played in {elapsed:.1f} s with {args.workers} worker(s), "
+          f"{len(rows) - played} already in the file; results: {args.out}")
+    problems = problems_of(reports)
     for problem in problems:
         print(f"reactvla-bench: {problem}", file=sys.stderr)
     return EXIT_INCOMPLETE if problems else 0
@@ -485,7 +600,47 @@ def cmd_train(args: argparse.Namespace) -> int:
     return 0
 
 
+def add_run_options(run: argparse.ArgumentParser) -> None:
+    """The options ``run`` and ``sweep`` share."""
+    run.add_argument("--policy", required=True, help="registered name or module:factory")
+    run.add_argument("--env", required=True, help="environment id")
+    run.add_argument("--checkpoint", default=None, help="path the policy loads from")
+    run.add_argument("--episodes", type=int, default=None,
+                     help="episodes per task (default: the suite's, e.g. RoboIMI "
+                          f"{DEFAULT_EPISODES}, or its protocol's)")
+    run.add_argument("--seed", type=int, default=None,
+                     help="the first episode's seed (default: the suite's; episode i uses "
+                          "SEED + i unless the suite's protocol says otherwise)")
+    run.add_argument("--task-ids", default=None, metavar="I,J",
+                     help="envs of several tasks: the tasks to run (default: all)")
+    run.add_argument("--workers", type=int, default=1, help="parallel processes")
+    run.add_argument("--out", default="results.csv", help="result CSV (resumed if present)")
+    run.add_argument("--device", default="cpu", help="device for the policy (cpu, cuda, ...)")
+    run.add_argument("--max-steps", type=int, default=None,
+                     help="episode length in control steps (default: the env's horizon)")
+    run.add_argument("--warmup-calls", type=int, default=3,
+                     help="inference calls per episode left out of the latency statistics")
+    run.add_argument("--video", metavar="DIR", default=None, help="write an MP4 per episode")
+    run.add_argument("--record-rerun", metavar="DIR", default=None,
+                     help="write a rerun .rrd per episode")
+    run.add_argument("--record-episodes", type=int, default=None, metavar="K",
+                     help="record only the first K episodes")
+    run.add_argument("--trust-checkpoint", action="store_true",
+                     help="let the checkpoint run code where its format can (SB3 pickles, "
+                          "LeRobot processor classes); recorded in the row's policy_kwargs")
+    run.add_argument("--retry-errors", action="store_true",
+                     help="play again the episodes whose rows hold an error (the new row "
+                          "supersedes the old one; the file stays append-only)")
+    run.add_argument("--replay-stale", action="store_true",
+                     help="play again the episodes written by another package version, git "
+                          "commit or MuJoCo version")
+    run.add_argument("--env-kwargs", nargs="*", metavar="KEY=VALUE", help="gym.make arguments")
+    run.add_argument("--policy-kwargs", nargs="*", metavar="KEY=VALUE",
+                     help="policy overrides")
+
+
 def build_parser() -> argparse.ArgumentParser:
+    from .executors import executor_names
     from .leaderboard import table_names
 
     parser = Parser(
@@ -513,48 +668,40 @@ def build_parser() -> argparse.ArgumentParser:
     record.set_defaults(func=cmd_collect)
 
     run = commands.add_parser("run", help="evaluate a policy on an env for N seeded episodes")
-    run.add_argument("--policy", required=True, help="registered name or module:factory")
-    run.add_argument("--env", required=True, help="environment id")
-    run.add_argument("--checkpoint", default=None, help="path the policy loads from")
-    run.add_argument("--episodes", type=int, default=None,
-                     help="episodes per task (default: the suite's, e.g. RoboIMI "
-                          f"{DEFAULT_EPISODES}, or its protocol's)")
-    run.add_argument("--seed", type=int, default=None,
-                     help="the first episode's seed (default: the suite's; episode i uses "
-                          "SEED + i unless the suite's protocol says otherwise)")
-    run.add_argument("--task-ids", default=None, metavar="I,J",
-                     help="envs of several tasks: the tasks to run (default: all)")
-    run.add_argument("--workers", type=int, default=1, help="parallel processes")
-    run.add_argument("--out", default="results.csv", help="result CSV (resumed if present)")
-    run.add_argument("--device", default="cpu", help="device for the policy (cpu, cuda, ...)")
-    run.add_argument("--max-steps", type=int, default=None,
-                     help="episode length in control steps (default: the env's horizon)")
+    add_run_options(run)
     run.add_argument("--timing", choices=["sync", "simulated"], default="sync",
-                     help="sync: the simulation waits for the policy; simulated: it does not")
+                     help="sync: the simulation waits for the policy; simulated: it does not "
+                          "(the hold executor, unless --executor names another)")
+    run.add_argument("--executor", default=None, metavar="SPEC",
+                     help=f"how chunks become commands while the policy thinks: "
+                          f"{', '.join(executor_names())}; options as "
+                          "NAME:key=value,key=value (default: sync, or hold with --timing "
+                          "simulated)")
+    run.add_argument("--latency", default=None, metavar="SPEC",
+                     help="simulated timing's latency model: ms:50, steps:2, measured, "
+                          "scale:2, profile:p50=12,p95=20 or profile:RESULTS.csv "
+                          "(default: measured)")
     run.add_argument("--latency-ms", type=float, default=None,
-                     help="simulated timing: a fixed latency (default: the measured one)")
+                     help="simulated timing: a fixed latency (the same as --latency ms:X)")
     run.add_argument("--continue-chunk", action="store_true",
-                     help="simulated timing: keep executing the previous chunk while inferring")
-    run.add_argument("--warmup-calls", type=int, default=3,
-                     help="inference calls per episode left out of the latency statistics")
-    run.add_argument("--video", metavar="DIR", default=None, help="write an MP4 per episode")
-    run.add_argument("--record-rerun", metavar="DIR", default=None,
-                     help="write a rerun .rrd per episode")
-    run.add_argument("--record-episodes", type=int, default=None, metavar="K",
-                     help="record only the first K episodes")
-    run.add_argument("--trust-checkpoint", action="store_true",
-                     help="let the checkpoint run code where its format can (SB3 pickles, "
-                          "LeRobot processor classes); recorded in the row's policy_kwargs")
-    run.add_argument("--retry-errors", action="store_true",
-                     help="play again the episodes whose rows hold an error (the new row "
-                          "supersedes the old one; the file stays append-only)")
-    run.add_argument("--replay-stale", action="store_true",
-                     help="play again the episodes written by another package version, git "
-                          "commit or MuJoCo version")
-    run.add_argument("--env-kwargs", nargs="*", metavar="KEY=VALUE", help="gym.make arguments")
-    run.add_argument("--policy-kwargs", nargs="*", metavar="KEY=VALUE",
-                     help="policy overrides")
+                     help="simulated timing: keep executing the previous chunk while "
+                          "inferring (the same as --executor async)")
     run.set_defaults(func=cmd_run)
+
+    sweep = commands.add_parser(
+        "sweep", help="score against latency: run's episodes at every latency point and "
+                      "executor, on the same seeds, into one CSV")
+    add_run_options(sweep)
+    sweep.add_argument("--latency-ms", default=None, metavar="L,L",
+                       help="fixed latencies in ms, e.g. 0,20,50,100,200,400")
+    sweep.add_argument("--delay-steps", default=None, metavar="D,D",
+                       help="fixed delays in control steps, e.g. 0,1,2,4,8")
+    sweep.add_argument("--latency", nargs="+", default=None, metavar="SPEC",
+                       help="further latency models as points (profile:..., scale:2)")
+    sweep.add_argument("--executor", nargs="+", default=["hold"], metavar="SPEC",
+                       help=f"executors to sweep ({', '.join(executor_names())}; sync runs "
+                            "once, at no latency)")
+    sweep.set_defaults(func=cmd_sweep)
 
     fit = commands.add_parser("train", help="train a policy on demonstrations, or an SB3 "
                                             "agent on an env")

@@ -60,6 +60,7 @@ class DemoWriter:
 
     def __init__(self, path: str | Path, env_id: str, instruction: str,
                  env_kwargs: dict[str, Any], control_hz: float):
+        Path(path).parent.mkdir(parents=True, exist_ok=True)
         self.file = h5py.File(path, "a")
         self.data = self.file.require_group("data")
         self.data.attrs.update({

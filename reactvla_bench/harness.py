@@ -85,8 +85,9 @@ class Timing:
                                                    if self.latency_ms is not None
                                                    else "measured"))
         elif self.latency or self.latency_ms is not None:
-            raise SettingError("latency", f"does not apply to the {spec.name} executor "
-                                          "(the simulation waits for the policy)")
+            raise SettingError("latency", f"does not apply to the {spec.name} executor (the "
+                                          "simulation waits for the policy); name one that "
+                                          "does not wait: hold, async, ensemble, blend, rtc")
         set_ = object.__setattr__
         set_(self, "mode", "simulated" if spec.simulated else "sync")
         set_(self, "executor", spec.spec)

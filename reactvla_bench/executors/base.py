@@ -28,7 +28,8 @@ class Executor:
     name: ClassVar[str] = ""
     # False for ``sync`` alone: the simulation waits for the policy (no latency applies)
     simulated: ClassVar[bool] = True
-    # the policy method the executor calls besides ``infer`` (rtc: "infer_guided")
+    # the policy trait (policies/base.py TRAITS) the executor calls besides ``infer``
+    # (rtc: "infer_guided")
     needs: ClassVar[str | None] = None
 
     def __init__(self, **options: Any):
@@ -36,9 +37,10 @@ class Executor:
             raise TypeError(f"executor {self.name!r} takes no option "
                             f"{', '.join(sorted(options))}")
 
-    def check_policy(self, policy: Any, policy_name: str) -> None:
-        """ValueError, one line, when ``policy`` cannot be run by this executor."""
-        if self.needs and not callable(getattr(policy, self.needs, None)):
+    def check_policy(self, traits: Any, policy_name: str) -> None:
+        """ValueError, one line, when the policy of ``traits`` (``traits_of``) cannot be
+        run by this executor."""
+        if self.needs and getattr(traits, self.needs, None) is None:
             raise ValueError(
                 f"executor {self.name!r} needs a policy with {self.needs}() (one that "
                 f"generates its chunks by flow or diffusion: reactvla, diffusion); "

@@ -51,11 +51,11 @@ def prefix_weights(start: int, end: int, total: int, schedule: str = "exp") -> n
 def guidance_weight(tau: float, max_guidance: float = MAX_GUIDANCE) -> float:
     """RTC's guidance weight at flow time ``tau`` (0 noise, 1 data): min(beta,
     (1 - tau) / tau * (tau^2 + (1 - tau)^2) / (1 - tau)^2), beta at tau = 0
-    (model.py ``realtime_action``: inv_r2, c = nan_to_num((1 - t) / t, posinf=beta))."""
-    if tau <= 0.0:
+    (model.py ``realtime_action``: inv_r2, c = nan_to_num((1 - t) / t, posinf=beta)).
+    The constant is (tau^2 + (1 - tau)^2) / (tau (1 - tau)), the same at tau and 1 - tau,
+    and grows without bound at both ends: beta there."""
+    if tau <= 0.0 or tau >= 1.0:
         return max_guidance
-    if tau >= 1.0:
-        return 0.0
     inv_r2 = (tau ** 2 + (1 - tau) ** 2) / (1 - tau) ** 2
     return min((1 - tau) / tau * inv_r2, max_guidance)
 

@@ -65,6 +65,11 @@ TRAITS: dict[str, tuple[Any, str]] = {
                              "infer, recorded beside the end-to-end latency"),
     "close": (None, "close(): release what the policy holds (a connection, a device), "
                     "called once when the run is done with it"),
+    "infer_guided": (None, "infer_guided(obs, prefix, weights, max_guidance): a chunk whose "
+                           "first actions follow prefix (the previous chunk's actions for the "
+                           "steps from this observation on) under the per-step weights; what "
+                           "--executor rtc calls (a policy that generates by flow or "
+                           "diffusion)"),
     "reference": (False, "True: a reference point (hold, random, scripted, replay), not a "
                          "method; leaderboards mark it and compare only the methods"),
 }
@@ -83,6 +88,7 @@ class PolicyTraits:
     served: bool  # whether last_compute_s is reported after each infer
     close: Callable[[], None] | None  # None: nothing to release
     reference: bool = False  # a reference point, not a method
+    infer_guided: Callable[..., Any] | None = None  # real-time chunking's guided inference
 
 
 def traits_of(policy: Any) -> PolicyTraits:
@@ -103,6 +109,7 @@ def traits_of(policy: Any) -> PolicyTraits:
         count = count()
     check = trait("check_spaces")
     close = trait("close")
+    guided = trait("infer_guided")
     return PolicyTraits(
         required_obs=keys,
         env_kwargs=dict(trait("env_kwargs") or {}),
@@ -113,5 +120,6 @@ def traits_of(policy: Any) -> PolicyTraits:
         served=hasattr(policy, "last_compute_s"),
         close=close if callable(close) else None,
         reference=bool(trait("reference")),
+        infer_guided=guided if callable(guided) else None,
     )
 

@@ -16,6 +16,7 @@ import torch
 import torch.nn.functional as F
 from torch import nn
 
+from ..common.guidance import eps_guidance
 from ..common.normalize import Normalizer
 from ..common.vision import ResNet18GN, SpatialSoftmax
 from .configuration_diffusion import DiffusionConfig
@@ -102,9 +103,12 @@ class DiffusionPolicyModel(nn.Module):
     @torch.no_grad()
     def generate(self, batch: dict[str, Any], steps: int | None = None, sampler: str | None = None,
                  noise: torch.Tensor | None = None,
-                 generator: torch.Generator | None = None) -> torch.Tensor:
+                 generator: torch.Generator | None = None,
+                 guidance: tuple[torch.Tensor, torch.Tensor, float] | None = None
+                 ) -> torch.Tensor:
         """Unnormalised action sequence (B, H, A) covering the n_obs observed steps and
-        what follows; the policy executes from index n_obs - 1."""
+        what follows; the policy executes from index n_obs - 1. ``guidance``: (target,
+        weights, max guidance weight) of real-time chunking, the target normalised."""
         config = self.config
         steps = steps or config.inference_steps
         sampler = sampler or config.sampler
@@ -115,7 +119,14 @@ class DiffusionPolicyModel(nn.Module):
         timesteps = self.schedule.inference_timesteps(steps)
         ratio = self.schedule.timesteps // steps
         for t in timesteps:
-            eps = self.unet(x, torch.full((shape[0],), t, device=cond.device), cond)
+            time = torch.full((shape[0],), t, device=cond.device)
+            if guidance is None:
+                eps = self.unet(x, time, cond)
+            else:  # real-time chunking (policies/common/guidance.py)
+                target, weights, max_guidance = guidance
+                eps = eps_guidance(lambda x_t, time=time: self.unet(x_t, time, cond), x,
+                                   float(self.schedule.alphas_cumprod[t]), target, weights,
+                                   max_guidance)
             if sampler == "ddim":
                 x = self.schedule.ddim_step(eps, t, x, t - ratio)
             else:

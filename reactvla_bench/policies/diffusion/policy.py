@@ -6,6 +6,7 @@ from __future__ import annotations
 import numpy as np
 import torch
 
+from ..common.guidance import guidance_target
 from ..common.policy import CheckpointPolicy
 from .checkpoint import load_checkpoint
 from .configuration_diffusion import SAMPLERS
@@ -32,4 +33,18 @@ class DiffusionPolicy(CheckpointPolicy):
         sequence = self.model.generate(self.batch(obs), self.inference_steps, self.sampler,
                                        generator=self.generator)
         start = self.config.n_obs - 1  # the newest observation's step
+        return sequence[0, start: start + self.config.n_action_steps].float().cpu().numpy()
+
+    @torch.no_grad()  # not inference_mode: the guidance differentiates through the network
+    def infer_guided(self, obs: dict, prefix: np.ndarray, weights: np.ndarray,
+                     max_guidance: float) -> np.ndarray:
+        """A sequence guided towards ``prefix`` (env actions for the steps from this
+        observation on, index n_obs - 1 of the horizon) under ``weights``: real-time
+        chunking (executors/rtc.py)."""
+        start = self.config.n_obs - 1
+        target, mask = guidance_target(self.model.normalizer.normalize, prefix, weights,
+                                       self.config.horizon, start, self.device)
+        sequence = self.model.generate(self.batch(obs), self.inference_steps, self.sampler,
+                                       generator=self.generator,
+                                       guidance=(target, mask, max_guidance))
         return sequence[0, start: start + self.config.n_action_steps].float().cpu().numpy()

@@ -19,6 +19,7 @@ from typing import Any
 import torch
 from torch import nn
 
+from ..common.guidance import sample_flow_guided
 from ..common.normalize import Normalizer
 from .attnres import AttnResBackbone, RMSNorm
 from .configuration_reactvla import ReactVLAConfig
@@ -195,4 +196,20 @@ class ReactVLA(nn.Module):
         if noise is None:
             noise = torch.randn(shape, generator=generator, device=condition.device)
         chunk = sample(self.velocity(condition), noise, steps or self.config.inference_steps)
+        return self.normalizer.unnormalize("action", chunk)
+
+    @torch.no_grad()
+    def generate_guided(self, batch: dict[str, Any], target: torch.Tensor,
+                        weights: torch.Tensor, max_guidance: float, steps: int | None = None,
+                        noise: torch.Tensor | None = None,
+                        generator: torch.Generator | None = None) -> torch.Tensor:
+        """``generate`` with real-time chunking's guidance towards ``target`` (normalised,
+        (B, H, d_a)) under ``weights`` ((B, H, 1)); policies/common/guidance.py."""
+        condition = self.encode(batch)
+        shape = (condition.shape[0], self.config.horizon, self.config.action_dim)
+        if noise is None:
+            noise = torch.randn(shape, generator=generator, device=condition.device)
+        chunk = sample_flow_guided(self.velocity(condition), noise,
+                                   steps or self.config.inference_steps, target, weights,
+                                   max_guidance)
         return self.normalizer.unnormalize("action", chunk)

@@ -5,6 +5,7 @@ from __future__ import annotations
 import numpy as np
 import torch
 
+from ..common.guidance import guidance_target
 from ..common.policy import CheckpointPolicy
 from .checkpoint import load_checkpoint
 
@@ -27,4 +28,15 @@ class ReactVLAPolicy(CheckpointPolicy):
     def infer(self, obs: dict) -> np.ndarray:
         chunk = self.model.generate(self.batch(obs), self.inference_steps,
                                     generator=self.generator)
+        return chunk[0, : self.config.n_action_steps].float().cpu().numpy()
+
+    @torch.no_grad()  # not inference_mode: the guidance differentiates through the network
+    def infer_guided(self, obs: dict, prefix: np.ndarray, weights: np.ndarray,
+                     max_guidance: float) -> np.ndarray:
+        """A chunk guided towards ``prefix`` (env actions for the steps from this
+        observation on) under ``weights``: real-time chunking (executors/rtc.py)."""
+        target, mask = guidance_target(self.model.normalizer.normalize, prefix, weights,
+                                       self.config.horizon, 0, self.device)
+        chunk = self.model.generate_guided(self.batch(obs), target, mask, max_guidance,
+                                           self.inference_steps, generator=self.generator)
         return chunk[0, : self.config.n_action_steps].float().cpu().numpy()
