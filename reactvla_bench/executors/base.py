@@ -7,6 +7,8 @@ executor whether to start one (``wants``); if so it calls the policy through the
 (``receive``): it was computed from the observation of step ``t`` (its action ``j`` is meant
 for step ``t + j``) and is ready at step ``t + d``, before that step's command is chosen.
 Then, every step, ``action(t)`` is the command; ``None`` sends the suite's hold action.
+A chunk that is ready at ``t`` reaches the executor (``accept``) before ``wants(t)`` and
+``action(t)`` are answered.
 Only one call is in flight at a time, as on a robot with one accelerator.
 
 An executor is a class whose keyword arguments are its options; ``reset`` is called before
@@ -62,10 +64,15 @@ class Executor:
     def action(self, t: int) -> np.ndarray | None:
         raise NotImplementedError
 
-    def _arrived(self, t: int) -> tuple[int, np.ndarray] | None:
-        """The pending chunk as (origin, chunk) once step ``t`` reaches its ready step."""
+    def settle(self, t: int) -> None:
+        """Take the pending chunk once step ``t`` reaches its ready step (``accept``);
+        ``wants`` and ``action`` call this first, so a chunk ready at ``t`` counts at
+        ``t`` for both."""
         pending = self._pending
-        if pending is None or t < pending[0]:
-            return None
-        self._pending = None
-        return pending[1], pending[2]
+        if pending is not None and t >= pending[0]:
+            self._pending = None
+            self.accept(pending[1], pending[2], t)
+
+    def accept(self, origin: int, chunk: np.ndarray, t: int) -> None:
+        """A chunk computed at step ``origin`` is ready, at step ``t``."""
+        raise NotImplementedError

@@ -26,12 +26,14 @@ class HoldExecutor(Executor):
         self._next = 0
 
     def wants(self, t: int, expected_delay: int) -> bool:
+        self.settle(t)
         return self._pending is None and (self._chunk is None or self._next >= len(self._chunk))
 
+    def accept(self, origin: int, chunk: np.ndarray, t: int) -> None:
+        self._chunk, self._next = chunk, 0
+
     def action(self, t: int) -> np.ndarray | None:
-        arrived = self._arrived(t)
-        if arrived is not None:
-            self._chunk, self._next = arrived[1], 0
+        self.settle(t)
         chunk = self._chunk
         if chunk is None or self._next >= len(chunk):
             return None
@@ -73,6 +75,7 @@ class AsyncExecutor(Executor):
         self._next = 0
 
     def wants(self, t: int, expected_delay: int) -> bool:
+        self.settle(t)
         if self._pending is not None:
             return False
         chunk = self._chunk
@@ -82,11 +85,11 @@ class AsyncExecutor(Executor):
             return self._next >= min(self.horizon, len(chunk))
         return len(chunk) - self._next <= expected_delay
 
+    def accept(self, origin: int, chunk: np.ndarray, t: int) -> None:
+        self._chunk, self._next = chunk, min(t - origin, len(chunk) - 1)
+
     def action(self, t: int) -> np.ndarray | None:
-        arrived = self._arrived(t)
-        if arrived is not None:
-            origin, chunk = arrived
-            self._chunk, self._next = chunk, min(t - origin, len(chunk) - 1)
+        self.settle(t)
         chunk = self._chunk
         if chunk is None or self._next >= len(chunk):
             return None
@@ -119,12 +122,14 @@ class EnsembleExecutor(Executor):
         self._chunks: list[tuple[int, np.ndarray]] = []  # (origin, chunk), oldest first
 
     def wants(self, t: int, expected_delay: int) -> bool:
+        self.settle(t)
         return self._pending is None
 
+    def accept(self, origin: int, chunk: np.ndarray, t: int) -> None:
+        self._chunks.append((origin, chunk))
+
     def action(self, t: int) -> np.ndarray | None:
-        arrived = self._arrived(t)
-        if arrived is not None:
-            self._chunks.append(arrived)
+        self.settle(t)
         # chunks whose last action is for an earlier step are done with
         self._chunks = [(o, c) for o, c in self._chunks if t - o < len(c)]
         rows = [chunk[t - origin] for origin, chunk in self._chunks]
@@ -183,19 +188,19 @@ class BlendExecutor(Executor):
         self._size = 0  # the length of the chunks (the last one's)
 
     def wants(self, t: int, expected_delay: int) -> bool:
+        self.settle(t)
         if self._pending is not None:
             return False
         return not self._size or len(self._queue) <= self.threshold * self._size
 
+    def accept(self, origin: int, chunk: np.ndarray, t: int) -> None:
+        self._size = max(self._size, len(chunk))
+        old_queue, queue = self._queue, {}
+        for j in range(max(t - origin, 0), len(chunk)):  # earlier ones: steps executed
+            new, old = chunk[j], old_queue.get(origin + j)
+            queue[origin + j] = new if old is None else self.aggregate(old, new).astype(new.dtype)
+        self._queue = queue
+
     def action(self, t: int) -> np.ndarray | None:
-        arrived = self._arrived(t)
-        if arrived is not None:
-            origin, chunk = arrived
-            self._size = max(self._size, len(chunk))
-            old_queue, queue = self._queue, {}
-            for j in range(max(t - origin, 0), len(chunk)):  # earlier ones: steps executed
-                new, old = chunk[j], old_queue.get(origin + j)
-                queue[origin + j] = new if old is None else \
-                    self.aggregate(old, new).astype(new.dtype)
-            self._queue = queue
+        self.settle(t)
         return self._queue.pop(t, None)

@@ -1,0 +1,322 @@
+"""Executors and latency models against their reference formulas, on a clock env whose
+actions say which call and which chunk index they came from; and the sweep's determinism."""
+
+from __future__ import annotations
+
+import csv
+import subprocess
+import sys
+from pathlib import Path
+
+import gymnasium as gym
+import numpy as np
+import pytest
+
+from reactvla_bench.errors import SettingError
+from reactvla_bench.executors import parse_executor
+from reactvla_bench.executors.chunking import ensemble_weights
+from reactvla_bench.executors.rtc import prefix_weights
+from reactvla_bench.harness import Timing, run_episode
+from reactvla_bench.latency import parse_latency, quantile
+from reactvla_bench.results import TIMING_COLUMNS
+
+HOLD = -1.0
+
+
+class ClockEnv(gym.Env):
+    """Observes its step; records every action it is sent; 50 Hz."""
+
+    metadata = {"render_fps": 50}
+    control_hz = 50.0
+
+    def __init__(self, steps: int = 40):
+        self.observation_space = gym.spaces.Dict({"state": gym.spaces.Box(-1e9, 1e9, (1,))})
+        self.action_space = gym.spaces.Box(-1e9, 1e9, (1,), np.float32)
+        self.limit, self.actions = steps, []
+
+    def reset(self, *, seed=None, options=None):
+        super().reset(seed=seed)
+        self.t, self.actions = 0, []
+        return {"state": np.array([0.0], np.float32)}, {}
+
+    def step(self, action):
+        self.actions.append(float(action[0]))
+        self.t += 1
+        return ({"state": np.array([self.t], np.float32)}, 0.0, False, self.t >= self.limit,
+                {})
+
+
+class ClockPolicy:
+    """Chunks of K actions 1000 * (call's step) + j + 1: action j of the chunk computed at
+    step t. ``infer_guided`` records what it was given."""
+
+    def __init__(self, k: int):
+        self.k, self.guided = k, []
+
+    def reset(self, task):
+        self.guided = []
+
+    def infer(self, obs):
+        t = int(obs["state"][0])
+        return np.array([[1000.0 * t + j + 1] for j in range(self.k)], np.float32)
+
+    def infer_guided(self, obs, prefix, weights, max_guidance):
+        self.guided.append((int(obs["state"][0]), prefix.copy(), weights.copy(), max_guidance))
+        return self.infer(obs)
+
+
+def executed(executor: str, latency: str | None, k: int, steps: int = 40,
+             policy: ClockPolicy | None = None) -> list[float]:
+    env = ClockEnv(steps)
+    policy = policy or ClockPolicy(k)
+    timing = Timing(executor=executor, latency=latency or "")
+    outcome = run_episode(env, policy, "Clock", 0, timing, hold=lambda env, last: np.array(
+        [HOLD], np.float32))
+    assert not outcome.error, outcome.error
+    return env.actions
+
+
+def code(t: int, j: int) -> float:
+    return 1000.0 * t + j + 1
+
+
+def test_hold_executes_each_chunk_whole_after_the_delay():
+    # ms:50 at 50 Hz: 3 steps; chunk 4 computed at step 0, ready at 3, runs 3..6
+    got = executed("hold", "ms:50", 4, steps=14)
+    assert got == [HOLD] * 3 + [code(0, j) for j in range(4)] + [HOLD] * 3 + \
+        [code(7, j) for j in range(4)]
+
+
+def test_async_starts_the_new_chunk_at_the_action_meant_for_now():
+    # 2 steps of delay, chunks of 5: the next call starts when 2 actions are left
+    got = executed("async", "steps:2", 5, steps=12)
+    first = [HOLD, HOLD] + [code(0, j) for j in range(2, 5)]  # steps 0..4
+    # call at step 3 (2 actions left: j = 3, 4), ready at 5 with its action 2
+    second = [code(3, j) for j in range(2, 5)]  # steps 5..7
+    third = [code(6, j) for j in range(2, 5)]  # call at 6, ready at 8
+    assert got[:11] == first + second + third
+
+
+def test_ensemble_is_acts_temporal_ensembling():
+    got = executed("ensemble", "ms:0", 3, steps=6)
+    for t, action in enumerate(got):
+        predictions = [code(s, t - s) for s in range(max(0, t - 2), t + 1)]  # oldest first
+        weights = np.exp(-0.01 * np.arange(len(predictions)))
+        assert action == pytest.approx(float(np.dot(weights / weights.sum(), predictions)),
+                                       rel=1e-6)
+    np.testing.assert_allclose(ensemble_weights(3), np.exp([0, -0.01, -0.02]) /
+                               np.exp([0, -0.01, -0.02]).sum())
+    # with a delay, a chunk counts from the step it is ready on
+    got = executed("ensemble", "steps:1", 3, steps=5)
+    assert got[0] == HOLD and got[1] == code(0, 1)
+    assert got[2] == pytest.approx(float(np.dot(ensemble_weights(2), [code(0, 2),
+                                                                      code(1, 1)])), rel=1e-6)
+
+
+@pytest.mark.parametrize("aggregate, blend", [
+    ("weighted_average", lambda old, new: 0.3 * old + 0.7 * new),
+    ("average", lambda old, new: 0.5 * old + 0.5 * new),
+    ("latest_only", lambda old, new: new),
+    ("conservative", lambda old, new: 0.7 * old + 0.3 * new)])
+def test_blend_merges_the_overlap_as_lerobot_does(aggregate, blend):
+    # chunks of 4, threshold 0.5: a call once 2 actions are queued; 1 step of delay
+    got = executed(f"blend:aggregate={aggregate}", "steps:1", 4, steps=6)
+    assert got[0] == HOLD  # the first chunk is ready at step 1
+    assert got[1:3] == [code(0, 1), code(0, 2)]
+    # a call at step 2 (queue: steps 2, 3 -> 2 <= 0.5 * 4), ready at 3: its actions for
+    # steps 3 merge with the queue, for 4 and 5 are new
+    assert got[3] == pytest.approx(blend(code(0, 3), code(2, 1)), rel=1e-6)
+    assert got[4] == code(2, 2)
+
+
+def test_rtc_guides_towards_the_rest_of_the_chunk_with_the_papers_weights():
+    policy = ClockPolicy(6)
+    got = executed("rtc:horizon=3", "steps:2", 6, steps=12, policy=policy)
+    # the first chunk unguided, ready at 2 with its action 2; the next call once its
+    # action 3 is next (step 3): the prefix is the chunk's actions 3..5, for steps 3..5
+    t, prefix, weights, beta = policy.guided[0]
+    assert t == 3 and beta == 5.0
+    np.testing.assert_array_equal(prefix[:, 0], [code(0, 3), code(0, 4), code(0, 5)])
+    np.testing.assert_allclose(weights, prefix_weights(2, 3, 3, "exp"))
+    # the robot executes the prefix's first d actions while the chunk computes, then the
+    # new chunk from its action d
+    assert got[3:5] == list(prefix[:2, 0])
+    assert got[5] == code(3, 2)
+    policy = ClockPolicy(6)
+    executed("rtc", "steps:2", 6, steps=12, policy=policy)  # as async: d before the end
+    assert [len(p) for _, p, _, _ in policy.guided][:2] == [2, 2]
+    np.testing.assert_allclose(policy.guided[0][2], [1.0, 1.0])
+
+
+@pytest.mark.parametrize("executor", ["hold", "async", "rtc", "blend:aggregate=latest_only,"
+                                      "threshold=0", "async:horizon=100"])
+@pytest.mark.parametrize("k", [1, 5])
+def test_at_zero_latency_the_executors_that_should_are_sync(executor, k):
+    assert executed(executor, "ms:0", k) == executed("sync", None, k)
+
+
+def test_ensemble_of_single_actions_at_zero_latency_is_sync():
+    assert executed("ensemble", "steps:0", 1) == executed("sync", None, 1)
+    assert executed("ensemble", "steps:0", 3) != executed("sync", None, 3)
+
+
+def test_the_executors_equal_sync_at_zero_latency_on_roboimi():
+    from reactvla_bench.registry import make_policy
+
+    env = gym.make("RoboIMI-PegSocket-v1", obs_mode="state", max_episode_steps=120)
+    reference = run_episode(env, make_policy("scripted", chunk=10), "RoboIMI-PegSocket-v1",
+                            3, Timing())
+    for executor in ("hold", "async", "blend:aggregate=latest_only,threshold=0"):
+        outcome = run_episode(env, make_policy("scripted", chunk=10), "RoboIMI-PegSocket-v1",
+                              3, Timing(executor=executor, latency="ms:0"))
+        assert outcome.cumulative_reward == reference.cumulative_reward
+        assert outcome.term_steps == reference.term_steps
+    env.close()
+
+
+def test_rtc_refuses_a_policy_without_guided_inference(tmp_path):
+    result = subprocess.run(
+        [sys.executable, "-m", "reactvla_bench", "run", "--policy", "scripted", "--env",
+         "RoboIMI-PegSocket-v1", "--episodes", "1", "--max-steps", "5", "--executor", "rtc",
+         "--latency", "ms:40", "--out", str(tmp_path / "r.csv")],
+        capture_output=True, text=True)
+    assert result.returncode == 2
+    assert result.stderr.count("\n") == 1
+    assert "executor 'rtc' needs a policy with infer_guided()" in result.stderr
+    assert "'scripted' has none" in result.stderr
+
+
+# ------------------------------------------------------------------------ latency models
+
+def test_fixed_latencies_round_up_to_control_steps():
+    model = parse_latency("ms:50").episode(0, 0.02)
+    assert [model.predict(), model.delay(1.0)] == [3, 3]
+    assert parse_latency("ms:40").episode(0, 0.02).delay(0.0) == 2  # exactly two periods
+    assert parse_latency("ms:0").episode(0, 0.02).delay(5.0) == 0
+    assert parse_latency("steps:4").episode(9, 0.02).delay(0.0) == 4
+    measured = parse_latency("measured").episode(0, 0.02)
+    assert measured.predict() is None and measured.delay(0.021) == 2 and measured.expected() == 2
+    assert parse_latency("scale:3").episode(0, 0.02).delay(0.015) == 3  # 45 ms
+
+
+def test_a_profile_is_drawn_from_the_episode_seed():
+    model = parse_latency("profile:p0=0,p50=30,p100=90")
+    assert model.spec == "profile:p0=0,p50=30,p100=90"
+    draws = lambda seed: [model.episode(seed, 0.02).delay(0.0) for _ in range(1)]  # noqa: E731
+    first = model.episode(5, 0.02)
+    stream = [first.delay(123.0) for _ in range(200)]  # the measured time plays no part
+    again = model.episode(5, 0.02)
+    assert stream == [again.delay(0.0) for _ in range(200)]
+    assert stream != [d for d in (model.episode(6, 0.02).delay(0.0) for _ in range(200))]
+    assert draws(1) == draws(1)
+    # the quantile function: piecewise linear through the points
+    knots = model.profiles[0]
+    assert quantile(knots, 0.25) == 15.0 and quantile(knots, 0.75) == 60.0
+    steps = np.array(stream)
+    # E[ceil(L / 20 ms)] under that quantile function: 1/3 + 2/6 + 2/12 + 3/6 + 4/6 + 5/12
+    assert set(steps) <= {1, 2, 3, 4, 5} and abs(steps.mean() - 29 / 12) < 0.3
+
+
+def test_a_profile_replays_a_results_files_latencies(tmp_path):
+    path = tmp_path / "gpu.csv"
+    with open(path, "w", newline="") as handle:
+        writer = csv.writer(handle)
+        writer.writerow(["env_id", "policy", "seed", "cumulative_reward", "success", "steps",
+                         "latency_ms_p50", "latency_ms_p95", "latency_ms_p99"])
+        writer.writerow(["E", "fast", 0, 1, 1, 10, 10, 15, 19])
+        writer.writerow(["E", "fast", 1, 1, 1, 10, 30, 35, 39])
+        writer.writerow(["E", "slow", 0, 1, 1, 10, 300, 350, 390])
+    with pytest.raises(SettingError, match="several policies"):
+        parse_latency(f"profile:{path}")
+    model = parse_latency(f"profile:{path}#policy=fast")
+    assert model.spec.startswith("profile:gpu.csv#policy=fast@") and len(model.profiles) == 2
+    # each episode follows one recorded episode's percentiles (1 or 2 steps at 50 Hz)
+    for seed in range(10):
+        episode = model.episode(seed, 0.02)
+        delays = {episode.delay(0.0) for _ in range(50)}
+        assert delays in ({1}, {2})
+    with pytest.raises(SettingError, match="no rows"):
+        parse_latency(f"profile:{path}#policy=nobody")
+
+
+@pytest.mark.parametrize("spec, problem", [
+    ("ms:-1", "must be a finite number >= 0"), ("steps:1.5", "whole number"),
+    ("fast", "must be ms:N"), ("ms:", "needs a value"), ("profile:p50=3,p95=1", "decrease"),
+    ("profile:q50=3", "p50=12"), ("profile:missing.csv", "does not exist"),
+    ("measured:2", "takes no argument")])
+def test_bad_latency_specs_are_one_line(spec, problem):
+    with pytest.raises(SettingError, match=problem):
+        parse_latency(spec)
+
+
+def test_timing_settings_of_earlier_versions_still_mean_what_they_meant():
+    assert Timing("simulated", latency_ms=100).executor == "hold"
+    assert Timing("simulated", latency_ms=100).latency == "ms:100"
+    assert Timing("simulated", continue_chunk=True).executor == "async"
+    assert Timing("simulated").latency == "measured"
+    assert Timing().executor == "sync" and Timing().latency == ""
+    assert Timing(executor="rtc:horizon=4").mode == "simulated"
+    with pytest.raises(SettingError, match="does not apply to the sync executor"):
+        Timing(latency="ms:5")
+    with pytest.raises(SettingError, match="is the async executor"):
+        Timing(executor="hold", continue_chunk=True)
+    with pytest.raises(SettingError, match="rtc:beta=-1"):
+        Timing(executor="rtc:beta=-1")
+    assert parse_executor("blend:threshold=0.25,aggregate=average").spec == \
+        "blend:aggregate=average,threshold=0.25"
+
+
+# ------------------------------------------------------------------------ the sweep
+
+def sweep(tmp_path: Path, out: str, workers: int, *extra: str) -> list[dict[str, str]]:
+    result = subprocess.run(
+        [sys.executable, "-m", "reactvla_bench", "sweep", "--policy", "scripted",
+         "--policy-kwargs", "chunk=5", "--env", "RoboIMI-Transfer-v1", "--episodes", "2",
+         "--seed", "1000", "--max-steps", "60", "--workers", str(workers),
+         "--out", str(tmp_path / out), *extra],
+        capture_output=True, text=True, timeout=600)
+    assert result.returncode == 0, result.stderr[-2000:]
+    with open(tmp_path / out, newline="") as handle:
+        return list(csv.DictReader(handle))
+
+
+def measured_columns(rows):
+    skip = TIMING_COLUMNS | {"git_commit", "host", "finished_at", "package_version"}
+    return sorted(tuple((k, v) for k, v in row.items() if k not in skip) for row in rows)
+
+
+def test_a_sweep_is_deterministic_across_repeats_and_workers(tmp_path):
+    points = ["--latency-ms", "0,60", "--delay-steps", "2", "--latency",
+              "profile:p0=0,p50=30,p100=90", "--executor", "async", "ensemble"]
+    one = sweep(tmp_path, "one.csv", 1, *points)
+    assert len(one) == 2 * 4 * 2  # executors x latency points x episodes
+    assert {row["latency_model"] for row in one} == {"ms:0", "ms:60", "steps:2",
+                                                     "profile:p0=0,p50=30,p100=90"}
+    again = sweep(tmp_path, "again.csv", 1, *points)
+    two = sweep(tmp_path, "two.csv", 2, *points)
+    assert measured_columns(one) == measured_columns(again) == measured_columns(two)
+    # the points differ from one another (the latency matters), and pair by seed
+    rewards = {(row["executor"], row["latency_model"]): row["cumulative_reward"]
+               for row in one if row["seed"] == "1000"}
+    assert len(set(rewards.values())) > 1
+    # resuming plays nothing
+    result = subprocess.run(
+        [sys.executable, "-m", "reactvla_bench", "sweep", "--policy", "scripted",
+         "--policy-kwargs", "chunk=5", "--env", "RoboIMI-Transfer-v1", "--episodes", "2",
+         "--seed", "1000", "--max-steps", "60", "--out", str(tmp_path / "one.csv"), *points],
+        capture_output=True, text=True, timeout=600)
+    assert "0 episodes played" in result.stdout and result.returncode == 0
+
+
+def test_sweep_usage_errors_are_one_line(tmp_path):
+    for extra, message in ((["--executor", "hold"], "needs latency points"),
+                           (["--latency-ms", "0,x"], "comma-separated numbers"),
+                           (["--delay-steps", "1.5"], "whole numbers"),
+                           (["--latency-ms", "0,0"], "names a latency point twice"),
+                           (["--latency-ms", "10", "--executor", "warp"], "--executor must")):
+        result = subprocess.run(
+            [sys.executable, "-m", "reactvla_bench", "sweep", "--policy", "scripted", "--env",
+             "RoboIMI-Transfer-v1", "--out", str(tmp_path / "x.csv"), *extra],
+            capture_output=True, text=True, timeout=120)
+        assert result.returncode == 2, (extra, result.stderr)
+        assert message in result.stderr and result.stderr.count("\n") == 1, result.stderr
