@@ -398,11 +398,22 @@ def cmd_leaderboard(args: argparse.Namespace) -> int:
     if args.out and Path(args.out).suffix.lower() in (".png", ".pdf", ".svg", ".jpg"):
         raise UsageError(f"--out writes the table ({', '.join(leaderboard.FORMATS)}); "
                          f"for a figure give --plot {args.out}")
-    tables = leaderboard.tables_for(aggregates, args.table)
+    if args.table == "reactivity":  # curves over latency: from the rows, paired by seed
+        from . import reactivity
+
+        try:
+            tables = [reactivity.reactivity_table(rows)]
+        except ValueError as error:
+            raise UsageError(str(error)) from None
+        draw, page_plot = reactivity.plot, lambda: _plot_or_none(reactivity.plot_png, rows)
+    else:
+        tables = leaderboard.tables_for(aggregates, args.table)
+        draw, page_plot = leaderboard.plot, lambda: _plot_or_none(leaderboard.plot_png,
+                                                                  aggregates)
     if args.format == "html":  # a page: the tables, the plot inlined, the provenance
         text = leaderboard.html_page(
             tables, title="Leaderboard: " + ", ".join(Path(p).stem for p in args.results),
-            plot=_page_plot(leaderboard, aggregates),
+            plot=page_plot(),
             provenance=leaderboard.provenance_lines(rows, args.results))
     else:
         text = leaderboard.render(tables, args.format)
@@ -414,17 +425,17 @@ def cmd_leaderboard(args: argparse.Namespace) -> int:
         print(text, end="")
     if args.plot:
         try:
-            leaderboard.plot(aggregates, args.plot)
+            draw(aggregates if draw is leaderboard.plot else rows, args.plot)
         except ValueError as error:
             raise UsageError(str(error)) from None
         print(f"wrote {args.plot}")
     return 0
 
 
-def _page_plot(leaderboard, aggregates) -> bytes | None:
-    """The page's plot, where matplotlib is installed and some result has a latency."""
+def _plot_or_none(plot_png, data) -> bytes | None:
+    """The page's plot, where matplotlib is installed and there is something to plot."""
     try:
-        return leaderboard.plot_png(aggregates)
+        return plot_png(data)
     except ImportError:
         print("note: the page has no plot: pip install -e '.[plot]' for one", file=sys.stderr)
     except ValueError:  # no latency anywhere: nothing to plot

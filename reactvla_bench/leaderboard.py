@@ -41,7 +41,7 @@ from .suites import Layout, PlanSettings
 from .summary import Aggregate, aggregate
 
 FORMATS = ("md", "latex", "html", "csv")
-GENERIC_TABLES = ("auto", "runs", "terms")
+GENERIC_TABLES = ("auto", "runs", "terms", "reactivity")
 
 HIGHER, LOWER = "higher", "lower"
 REFERENCE_MARK = "\u2020"  # a dagger after the name

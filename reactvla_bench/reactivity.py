@@ -1,0 +1,288 @@
+"""The reactivity leaderboard (``leaderboard --table reactivity``): score against latency,
+per method and executor, from the rows of ``reactvla-bench sweep``.
+
+For each env, method (policy, checkpoint, overrides) and executor, a curve: the score at
+each fixed latency point (``ms:L`` or ``steps:D`` rows; other latency models are left out)
+with its 95 % interval. The score is the suite's headline: the success rate (%) for a
+suite whose leaderboard ranks by success (LIBERO), else the normalised return R / (T r_max)
+(%) where the rows record it (RoboIMI), else the mean cumulative reward. Then
+
+- **AUC**: the normalised area under the curve, (1 / L_max) * integral of the score over
+  [0, L_max], by the trapezoid rule: the mean score over the latency range, in the score's
+  units. The points of a sweep share their seeds, so it is computed per seed and its
+  interval is the Student t interval of the per-seed areas (only seeds played at every
+  point count);
+- **Budget**: the largest latency at which the mean score stays at or above 90 % of its
+  0-latency value: the first crossing below that line, interpolated linearly between the
+  points around it (">L_max" where it never crosses; "--" without a 0 point or with a
+  0-latency score of 0);
+- **Sync**: the method's score when the simulation waits for it (the ``sync`` executor),
+  where the file holds it: the bar that no latency can raise.
+"""
+
+from __future__ import annotations
+
+import io
+import math
+from collections.abc import Mapping, Sequence
+from dataclasses import dataclass, field
+from pathlib import Path
+
+from .leaderboard import HIGHER, Cell, Column, Estimate, Row, Table, _mean, short_names
+from .registry import layouts
+from .stats import wilson_interval
+from .summary import aggregate, is_reference
+
+BUDGET_SHARE = 0.9  # the budget: the score stays at or above 90 % of its 0-latency value
+TIMING_FIELDS = ("timing_mode", "executor", "latency_model", "latency_ms_fixed",
+                 "continue_chunk")
+
+
+@dataclass
+class Point:
+    latency: float  # in ``Curve.unit``
+    values: dict[int, float]  # seed -> score of that episode
+
+    def estimate(self, success: bool) -> Estimate:
+        values = list(self.values.values())
+        if success:
+            wins = sum(1 for v in values if v > 0)
+            low, high = wilson_interval(wins, len(values))
+            return Estimate(100.0 * wins / len(values), len(values), 100.0 * low, 100.0 * high)
+        return _mean(values)  # type: ignore[return-value]
+
+
+@dataclass
+class Curve:
+    env_id: str
+    method: str  # policy, checkpoint and overrides: the label without the timing
+    policy: str
+    executor: str
+    reference: bool
+    unit: str  # "ms" or "steps"
+    success: bool  # the score is a success rate
+    points: list[Point] = field(default_factory=list)  # by latency
+
+    def means(self) -> list[float]:
+        return [p.estimate(self.success).value for p in self.points]
+
+    def auc(self) -> Estimate | None:
+        """The normalised area under the curve, per seed, and its t interval (see the
+        module's docstring)."""
+        if len(self.points) < 2:
+            return None
+        span = self.points[-1].latency - self.points[0].latency
+        seeds = set.intersection(*(set(p.values) for p in self.points))
+        scale = 100.0 if self.success else 1.0
+        areas = []
+        for seed in sorted(seeds):
+            ys = [scale * float(p.values[seed] > 0) if self.success else p.values[seed]
+                  for p in self.points]
+            area = sum((b.latency - a.latency) * (ya + yb) / 2 for a, b, ya, yb in
+                       zip(self.points, self.points[1:], ys, ys[1:], strict=False))
+            areas.append(area / span)
+        return _mean(areas) if areas else None
+
+    def budget(self) -> tuple[float | None, bool]:
+        """(the latency budget, whether the curve never crosses: then the last latency)."""
+        if not self.points or self.points[0].latency != 0:
+            return None, False
+        means = self.means()
+        if means[0] <= 0:
+            return None, False
+        line = BUDGET_SHARE * means[0]
+        for (a, ya), (b, yb) in zip(zip(self.points, means), zip(self.points[1:], means[1:]),
+                                    strict=False):
+            if yb < line:  # crosses between a and b (ya >= line)
+                return a.latency + (ya - line) / (ya - yb) * (b.latency - a.latency), False
+        return self.points[-1].latency, True
+
+
+def _score_column(rows: Sequence[Mapping[str, str]]) -> tuple[str, bool]:
+    """The score of the rows: ("success", True), ("normalised_return", False) or
+    ("cumulative_reward", False) (see the module's docstring)."""
+    success_envs = {env_id for layout in layouts().values() if layout.metric == "success"
+                    for env_id in layout.env_ids()}
+    if rows and all(row["env_id"] in success_envs for row in rows):
+        return "success", True
+    if rows and all(row.get("normalised_return") for row in rows if not row.get("error")):
+        return "normalised_return", False
+    return "cumulative_reward", False
+
+
+def _point_of(row: Mapping[str, str]) -> tuple[str, float] | None:
+    kind, _, value = (row.get("latency_model") or "").partition(":")
+    if kind in ("ms", "steps") and value:
+        return kind, float(value)
+    return None
+
+
+def _method_label(rows: list[Mapping[str, str]]) -> str:
+    """The method's label as the other tables write it, without the timing."""
+    detimed = [{**row, "timing_mode": "sync", "executor": "sync", "latency_model": "",
+                "latency_ms_fixed": "", "continue_chunk": ""} for row in rows]
+    return aggregate(detimed)[0].method
+
+
+def curves(rows: Sequence[Mapping[str, str]]) -> tuple[list[Curve], dict[tuple, Estimate]]:
+    """The curves of ``rows`` and the sync scores by (env, method)."""
+    groups: dict[tuple, list[Mapping[str, str]]] = {}
+    for row in rows:
+        key = (row["env_id"], row["policy"], row.get("checkpoint_digest") or "",
+               row.get("policy_kwargs") or "", row.get("env_kwargs") or "",
+               row.get("max_steps") or "", row.get("protocol") or "")
+        groups.setdefault(key, []).append(row)
+    result, sync = [], {}
+    for members in groups.values():
+        env_id = members[0]["env_id"]
+        method = _method_label(members)
+        column, success = _score_column(members)
+        scale = 100.0 if column == "normalised_return" else 1.0
+        reference = is_reference(members[0]["policy"], members)
+
+        def value(row: Mapping[str, str]) -> float:
+            if success:
+                return float(int(row["success"]))
+            text = row.get(column) or ""
+            return scale * float(text) if text else 0.0  # an error row scores nothing
+
+        waited = [row for row in members if (row.get("timing_mode") or "sync") == "sync"]
+        if waited:
+            sync[(env_id, method)] = Point(0.0, {i: value(row) for i, row in
+                                                 enumerate(waited)}).estimate(success)
+        by_executor: dict[tuple[str, str], dict[float, dict[int, float]]] = {}
+        for row in members:
+            executor = row.get("executor") or "hold"
+            found = _point_of(row)
+            if found is None:
+                continue
+            unit, latency = found
+            by_executor.setdefault((executor, unit), {}).setdefault(latency, {})[
+                int(row["seed"])] = value(row)
+        for (executor, unit), points in by_executor.items():
+            result.append(Curve(env_id, method, members[0]["policy"], executor, reference,
+                                unit, success,
+                                [Point(latency, points[latency]) for latency in sorted(points)]))
+    return result, sync
+
+
+def _unit_label(latency: float, unit: str) -> str:
+    return f"{latency:g} ms" if unit == "ms" else f"{latency:g} st"
+
+
+def reactivity_table(rows: Sequence[Mapping[str, str]]) -> Table:
+    found, sync = curves(rows)
+    if not found:
+        raise ValueError("no sweep rows: the reactivity table needs rows of fixed latencies "
+                         "(reactvla-bench sweep --latency-ms ... or --delay-steps ...)")
+    points = sorted({(c.unit, p.latency) for c in found for p in c.points},
+                    key=lambda item: (item[0] != "ms", item[1]))
+    success = all(c.success for c in found)
+    what = "Success (%)" if success else ("Norm. return (%)" if all(
+        _score_column([r for r in rows if r["env_id"] == c.env_id])[0] == "normalised_return"
+        for c in found) else "Reward")
+    columns = [Column("Method", None), Column("Env", None, group=True),
+               Column("Executor", None)]
+    has_sync = bool(sync)
+    columns += [Column("Sync", HIGHER, 1)] if has_sync else []
+    columns += [Column(_unit_label(latency, unit), HIGHER, 1) for unit, latency in points]
+    units = {c.unit for c in found}
+    columns += [Column("AUC", HIGHER, 1),
+                Column("Budget (ms)" if units == {"ms"} else "Budget", HIGHER, 0)]
+    names = short_names({c.method: c.policy for c in found})
+    table_rows = []
+    for curve in sorted(found, key=lambda c: (c.env_id, c.reference, c.method, c.executor)):
+        by_point = {(curve.unit, p.latency): p.estimate(curve.success) for p in curve.points}
+        executor = curve.executor + (" (steps)" if curve.unit == "steps" and len(units) > 1
+                                     else "")
+        cells: list[Cell] = [curve.env_id, executor]
+        cells += [sync.get((curve.env_id, curve.method))] if has_sync else []
+        cells += [by_point.get(point) for point in points]
+        cells.append(curve.auc())
+        budget, beyond = curve.budget()
+        unit = "" if len(units) == 1 else " ms" if curve.unit == "ms" else " steps"
+        cells.append(None if budget is None else
+                     (f">{budget:g}{unit}" if beyond else float(budget)))
+        # the legend maps the short name to the method; the executor has its own column
+        table_rows.append(Row(names[curve.method], curve.method, curve.reference, cells))
+    notes = [f"Cells: {what.lower()} at each simulated latency (ms; 'st': control steps), "
+             "95% intervals in the HTML and CSV formats (Wilson for success, Student t "
+             "otherwise), every latency on the same seeds. AUC: the normalised area under "
+             "the score-against-latency curve (the mean score over the latency range), per "
+             "seed, with a t interval. Budget: the largest latency (ms or steps) at which "
+             f"the mean score stays at or above {BUDGET_SHARE:.0%} of its 0-latency value, "
+             "interpolated linearly. Sync: the score when the simulation waits for the "
+             "policy."]
+    return Table(f"Reactivity: {what.lower()} against simulated inference latency, per "
+                 "method and executor.", columns, table_rows, notes)
+
+
+def plot(rows: Sequence[Mapping[str, str]], path: str | Path | io.BytesIO) -> None:
+    """Score against latency, a panel per env and unit, a curve per (method, executor)
+    with its 95 % band; a method keeps its colour, an executor its line style; a dotted
+    line marks a method's sync score."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    found, sync = curves(rows)
+    if not found:
+        raise ValueError("no sweep rows to plot")
+    panels: dict[tuple[str, str], list[Curve]] = {}
+    for curve in found:
+        panels.setdefault((curve.env_id, curve.unit), []).append(curve)
+    methods = list(dict.fromkeys(c.method for c in found))
+    executors = list(dict.fromkeys(c.executor for c in found))
+    styles = ["-", "--", ":", "-.", (0, (5, 1)), (0, (3, 1, 1, 1, 1, 1))]
+    markers = "osD^vP*X"
+    columns = min(2, len(panels))
+    grid_rows = math.ceil(len(panels) / columns)
+    figure, axes = plt.subplots(grid_rows, columns, figsize=(6.5 * columns, 4.5 * grid_rows),
+                                squeeze=False)
+    flat = list(axes.ravel())
+    for axis, ((env_id, unit), members) in zip(flat, sorted(panels.items()), strict=False):
+        for curve in members:
+            estimates = [p.estimate(curve.success) for p in curve.points]
+            xs = [p.latency for p in curve.points]
+            colour = f"C{methods.index(curve.method) % 10}"
+            style = styles[executors.index(curve.executor) % len(styles)]
+            marker = markers[executors.index(curve.executor) % len(markers)]
+            axis.plot(xs, [e.value for e in estimates], color=colour, linestyle=style,
+                      marker=marker, markersize=4,
+                      label=f"{curve.method}{' (ref.)' if curve.reference else ''} "
+                            f"[{curve.executor}]")
+            if all(e.low is not None for e in estimates):
+                axis.fill_between(xs, [e.low for e in estimates], [e.high for e in estimates],
+                                  color=colour, alpha=0.12, linewidth=0)
+        for method in dict.fromkeys(c.method for c in members):
+            waited = sync.get((env_id, method))
+            if waited is not None:  # the score when the simulation waits: a ceiling
+                axis.axhline(waited.value, color=f"C{methods.index(method) % 10}",
+                             linewidth=0.8, alpha=0.6, linestyle=(0, (1, 2)))
+        axis.set_title(env_id)
+        axis.set_xlabel("simulated inference latency (ms)" if unit == "ms"
+                        else "simulated delay (control steps)")
+        success = all(c.success for c in members)
+        normalised = not success and all(c.points and max(c.means()) <= 100.0 for c in members)
+        axis.set_ylabel("success (%)" if success else
+                        "normalised return (%)" if normalised else "reward")
+        if success or normalised:
+            axis.set_ylim(-3, 103)
+        axis.grid(True, alpha=0.3)
+    for axis in flat[len(panels):]:
+        axis.set_visible(False)
+    handles = {label: handle for axis in flat
+               for handle, label in zip(*axis.get_legend_handles_labels(), strict=True)}
+    figure.legend(handles.values(), handles.keys(), loc="lower center", fontsize=7,
+                  ncol=min(3, len(handles)), frameon=False)
+    legend_rows = math.ceil(len(handles) / 3)
+    figure.tight_layout(rect=(0, min(0.45, 0.035 * legend_rows / grid_rows + 0.02), 1, 1))
+    figure.savefig(path, dpi=120, format="png" if isinstance(path, io.BytesIO) else None)
+    plt.close(figure)
+
+
+def plot_png(rows: Sequence[Mapping[str, str]]) -> bytes:
+    buffer = io.BytesIO()
+    plot(rows, buffer)
+    return buffer.getvalue()

@@ -1,0 +1,106 @@
+"""The reactivity table from hand-made sweep rows whose scores, areas and budgets are known
+in closed form."""
+
+from __future__ import annotations
+
+import csv
+import subprocess
+import sys
+
+import pytest
+
+from reactvla_bench.reactivity import curves, reactivity_table
+from reactvla_bench.results import COLUMNS
+
+
+def row(env, policy, executor, latency, seed, value, success=None, **extra):
+    base = {column: "" for column in COLUMNS}
+    simulated = executor != "sync"
+    base.update(env_id=env, policy=policy, seed=str(seed), episode=str(seed), steps="10",
+                cumulative_reward=str(value), success=str(int(bool(success))),
+                timing_mode="simulated" if simulated else "sync", executor=executor,
+                latency_model=latency if simulated else "", policy_kwargs="{}",
+                env_kwargs="{}", checkpoint="", normalised_return="", reference="0")
+    base.update(extra)
+    return base
+
+
+# A method whose reward falls linearly from 10 (0 ms) to 0 (100 ms), then stays 0 (200 ms):
+# seed 0 scores 8 and seed 1 scores 12 at 0 ms, etc. (means 10, 5, 0)
+SCORES = {0: (8.0, 4.0, 0.0), 1: (12.0, 6.0, 0.0)}
+LATENCIES = ("ms:0", "ms:100", "ms:200")
+
+
+def sweep_rows():
+    rows = [row("Toy-v0", "mine", "async", latency, seed, SCORES[seed][i])
+            for seed in SCORES for i, latency in enumerate(LATENCIES)]
+    rows += [row("Toy-v0", "mine", "sync", "", seed, 11.0 + seed) for seed in SCORES]
+    # a flat executor: never below 90 %
+    rows += [row("Toy-v0", "mine", "hold", latency, seed, 3.0)
+             for seed in SCORES for latency in LATENCIES]
+    return rows
+
+
+def test_areas_and_budgets_are_the_closed_form_values():
+    found, sync = curves(sweep_rows())
+    by_executor = {c.executor: c for c in found}
+    falling = by_executor["async"]
+    assert [p.latency for p in falling.points] == [0.0, 100.0, 200.0]
+    assert falling.means() == [10.0, 5.0, 0.0]
+    # per seed: seed 0 (8 + 4) / 2 * 100 + (4 + 0) / 2 * 100 = 800 over 200 ms -> 4;
+    # seed 1 -> 6; mean 5 with a t interval of two values (t_0.975, 1 df = 12.706)
+    auc = falling.auc()
+    assert auc.value == pytest.approx(5.0) and auc.n == 2
+    assert auc.high - auc.value == pytest.approx(12.706 * (2 ** 0.5) / 2 ** 0.5, rel=1e-3)
+    # 90 % of 10 is 9: crossed between 0 and 100 ms at 100 * (10 - 9) / (10 - 5) = 20 ms
+    assert falling.budget() == (pytest.approx(20.0), False)
+    assert by_executor["hold"].budget() == (200.0, True)
+    assert sync[("Toy-v0", "mine")].value == pytest.approx(11.5)
+
+
+def test_the_table_has_a_column_per_point_and_the_scores():
+    table = reactivity_table(sweep_rows())
+    titles = [column.title for column in table.columns]
+    assert titles == ["Method", "Env", "Executor", "Sync", "0 ms", "100 ms", "200 ms", "AUC",
+                      "Budget (ms)"]
+    cells = {row.cells[1]: row.cells for row in table.rows}
+    assert [cells["async"][i].value for i in (3, 4, 5)] == [10.0, 5.0, 0.0]
+    assert cells["async"][-1] == pytest.approx(20.0)
+    assert cells["hold"][-1] == ">200"
+    assert cells["async"][2].value == pytest.approx(11.5)  # the sync score, on every row
+
+
+def test_success_suites_score_success_with_wilson_intervals():
+    rows = [row("LIBERO-Spatial-v0", "replay", "hold", latency, seed, 0.0,
+                success=(seed < 3 if latency == "ms:0" else seed < 1))
+            for seed in range(4) for latency in ("ms:0", "ms:100")]
+    table = reactivity_table(rows)
+    cells = table.rows[0].cells
+    assert cells[2].value == 75.0 and cells[3].value == 25.0
+    assert 0 < cells[2].low < 75.0 < cells[2].high <= 100.0
+    # 90 % of 75 is 67.5: crossed at 100 * 7.5 / 50 = 15 ms
+    assert cells[-1] == pytest.approx(15.0)
+
+
+def test_leaderboard_cli_writes_the_table_and_plot(tmp_path):
+    path = tmp_path / "sweep.csv"
+    with open(path, "w", newline="") as handle:
+        writer = csv.DictWriter(handle, COLUMNS)
+        writer.writeheader()
+        writer.writerows(sweep_rows())
+    result = subprocess.run([sys.executable, "-m", "reactvla_bench", "leaderboard", str(path),
+                             "--table", "reactivity", "--plot", str(tmp_path / "r.png")],
+                            capture_output=True, text=True)
+    assert result.returncode == 0, result.stderr
+    assert ("| mine | Toy-v0 | async | 11.5 | **10.0** | **5.0** | 0.0 | **5.0** | 20 |"
+            in result.stdout)
+    assert "| mine | Toy-v0 | hold | 11.5 | 3.0 | 3.0 | **3.0** | 3.0 | >200 |" in result.stdout
+    assert (tmp_path / "r.png").stat().st_size > 10_000
+    plain = tmp_path / "plain.csv"
+    with open(plain, "w", newline="") as handle:
+        writer = csv.DictWriter(handle, COLUMNS)
+        writer.writeheader()
+        writer.writerows([r for r in sweep_rows() if r["executor"] == "sync"])
+    result = subprocess.run([sys.executable, "-m", "reactvla_bench", "leaderboard", str(plain),
+                             "--table", "reactivity"], capture_output=True, text=True)
+    assert result.returncode == 2 and "no sweep rows" in result.stderr
