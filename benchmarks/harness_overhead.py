@@ -1,11 +1,17 @@
 """Share of wall time the harness itself costs, outside ``env.step`` and ``infer``.
 
     python benchmarks/harness_overhead.py --episodes 10
+    python benchmarks/harness_overhead.py --executors sync hold async ensemble blend \
+        --latency ms:100 --chunk 10
 
 Runs the ``hold`` policy (the cheapest possible policy) in ``obs_mode="state"`` through the
 real harness loop (``reactvla_bench.harness.run_episode``) and splits each episode's wall time
 into env steps, inference calls and everything else (reset, queueing, bookkeeping).
-Goal (the harness issue): under 2% outside env.step and infer.
+Goal (the harness issue): under 2% outside env.step and infer; the reactivity issue asks the
+same with an executor in the loop. With ``--executors`` each executor is measured on the
+same episodes, interleaved episode by episode so that a change in the machine's load falls
+on all of them alike; ``--chunk`` makes the policy return chunks (``hold`` repeats its
+command K times).
 """
 
 from __future__ import annotations
@@ -15,37 +21,63 @@ import platform
 from datetime import datetime, timezone
 
 import gymnasium as gym
+import numpy as np
 
 import reactvla_bench
 from reactvla_bench.harness import Timing, run_episode
 from reactvla_bench.registry import make_policy
 
 
+class ChunkedHold:
+    """The hold policy's command, K times: the cheapest policy that returns chunks."""
+
+    reference = True
+
+    def __init__(self, chunk: int):
+        self.policy, self.chunk = make_policy("hold"), chunk
+
+    def reset(self, task):
+        self.policy.reset(task)
+
+    def infer(self, obs):
+        return np.repeat(self.policy.infer(obs), self.chunk, axis=0)
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--env", default="RoboIMI-Transfer-v0")
     parser.add_argument("--episodes", type=int, default=10)
+    parser.add_argument("--executors", nargs="+", default=["sync"])
+    parser.add_argument("--latency", default="ms:100", help="for the executors but sync")
+    parser.add_argument("--chunk", type=int, default=1)
     args = parser.parse_args()
     env = gym.make(args.env, obs_mode="state")
-    policy = make_policy("hold")
-    run_episode(env, policy, args.env, 0, Timing())  # warm-up
-    wall = step = infer = 0.0
-    steps = 0
+    policy = ChunkedHold(args.chunk)
+    timings = {name: Timing(executor=name, latency="" if name == "sync" else args.latency)
+               for name in args.executors}
+    totals = {name: [0.0, 0.0, 0.0, 0] for name in timings}  # wall, step, infer, steps
+    for timing in timings.values():
+        run_episode(env, policy, args.env, 0, timing)  # warm-up
     for episode in range(args.episodes):
-        outcome = run_episode(env, policy, args.env, episode, Timing())
-        wall += outcome.wall_s
-        step += outcome.env_step_s
-        infer += sum(outcome.latencies_s)
-        steps += outcome.steps
+        for name, timing in timings.items():
+            outcome = run_episode(env, policy, args.env, episode, timing)
+            total = totals[name]
+            total[0] += outcome.wall_s
+            total[1] += outcome.env_step_s
+            total[2] += sum(outcome.latencies_s)
+            total[3] += outcome.steps
     env.close()
-    other = wall - step - infer
     print(f"# harness overhead, {datetime.now(timezone.utc):%Y-%m-%d %H:%M} UTC, "
           f"{platform.node()}, reactvla-bench {reactvla_bench.__version__}")
-    print(f"{args.env}, hold policy, obs_mode=state, {args.episodes} episodes, {steps} steps")
-    print(f"wall {wall:.2f} s = env.step {step:.2f} s ({step / wall:.1%}) + infer "
-          f"{infer:.2f} s ({infer / wall:.1%}) + harness {other:.3f} s ({other / wall:.2%})")
-    print(f"harness overhead: {other / wall:.2%} of wall time (goal < 2%), "
-          f"{1e6 * other / steps:.1f} us per control step")
+    print(f"{args.env}, hold policy (chunk {args.chunk}), obs_mode=state, {args.episodes} "
+          f"episodes per executor (latency {args.latency} for all but sync)")
+    print("| executor | steps | wall s | env.step | infer | harness | us per step |")
+    print("|---|---:|---:|---:|---:|---:|---:|")
+    for name, (wall, step, infer, steps) in totals.items():
+        other = wall - step - infer
+        print(f"| {timings[name].executor} | {steps} | {wall:.2f} | {step / wall:.1%} | "
+              f"{infer / wall:.1%} | {other / wall:.2%} | {1e6 * other / steps:.1f} |")
+    print("harness: the share of wall time outside env.step and infer (goal < 2%)")
 
 
 if __name__ == "__main__":

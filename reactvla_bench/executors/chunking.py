@@ -116,6 +116,7 @@ class EnsembleExecutor(Executor):
         if not (isinstance(m, int | float) and math.isfinite(m)):
             raise ValueError(f"ensemble m must be a finite number, got {m!r}")
         self.m = float(m)
+        self._weights: dict[int, np.ndarray] = {}  # count -> weights, as they are needed
 
     def reset(self) -> None:
         super().reset()
@@ -130,15 +131,22 @@ class EnsembleExecutor(Executor):
 
     def action(self, t: int) -> np.ndarray | None:
         self.settle(t)
-        # chunks whose last action is for an earlier step are done with
-        self._chunks = [(o, c) for o, c in self._chunks if t - o < len(c)]
-        rows = [chunk[t - origin] for origin, chunk in self._chunks]
-        if not rows:
+        chunks = self._chunks
+        if any(t - origin >= len(chunk) for origin, chunk in chunks):
+            # chunks whose last action is for an earlier step are done with
+            chunks = self._chunks = [(o, c) for o, c in chunks if t - o < len(c)]
+        if not chunks:
             return None
-        if len(rows) == 1:
-            return rows[0]
-        weights = ensemble_weights(len(rows), self.m)
-        return np.tensordot(weights, np.stack(rows), axes=1).astype(rows[0].dtype)
+        origin, chunk = chunks[0]
+        if len(chunks) == 1:
+            return chunk[t - origin]
+        weights = self._weights.get(len(chunks))
+        if weights is None:
+            weights = self._weights[len(chunks)] = ensemble_weights(len(chunks), self.m)
+        total = weights[0] * chunk[t - origin]
+        for weight, (origin, chunk) in zip(weights[1:], chunks[1:], strict=True):
+            total += weight * chunk[t - origin]
+        return total.astype(chunk.dtype, copy=False)
 
 
 def ensemble_weights(count: int, m: float = ACT_M) -> np.ndarray:
