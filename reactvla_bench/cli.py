@@ -696,7 +696,9 @@ def build_parser() -> argparse.ArgumentParser:
                      help="simulated timing: a fixed latency (the same as --latency ms:X)")
     run.add_argument("--continue-chunk", action="store_true",
                      help="simulated timing: keep executing the previous chunk while "
-                          "inferring (the same as --executor async)")
+                          "inferring, the new one from its first action (the same as "
+                          "--executor continue; --executor async starts it at the action "
+                          "meant for the step it arrives at)")
     run.set_defaults(func=cmd_run)
 
     sweep = commands.add_parser(

@@ -40,13 +40,13 @@ class Timing:
     measured latency).
 
     The settings of earlier versions still work: ``mode="simulated"`` alone is the ``hold``
-    executor, with ``continue_chunk`` the ``async`` one, and ``latency_ms=X`` is
+    executor, with ``continue_chunk`` the ``continue`` one, and ``latency_ms=X`` is
     ``latency="ms:X"``. After construction ``mode``, ``latency_ms`` and ``continue_chunk``
     describe the chosen timing in those terms (the results' columns)."""
 
     mode: str = "sync"
     latency_ms: float | None = None  # a fixed latency (latency="ms:X")
-    continue_chunk: bool = False  # the async executor
+    continue_chunk: bool = False  # the continue executor
     warmup_calls: int = 3  # per episode, executed but left out of the latency statistics
     executor: str = ""  # "": sync, or hold / async in simulated mode
     latency: str = ""  # "": the fixed latency_ms, else the measured latency
@@ -70,15 +70,15 @@ class Timing:
             raise SettingError("warmup_calls", f"must be >= 0, got {self.warmup_calls}")
         if explicit:
             spec = parse_executor(self.executor)
-            if self.continue_chunk and spec.name != "async":
-                raise SettingError("continue_chunk", f"is the async executor, not "
+            if self.continue_chunk and spec.name != "continue":
+                raise SettingError("continue_chunk", f"is the continue executor, not "
                                                      f"{spec.name}")
             if self.mode == "simulated" and not spec.simulated:
                 raise SettingError("executor", f"{spec.name} makes the simulation wait "
                                                "(sync timing), not simulated timing")
         else:
             spec = parse_executor("sync" if self.mode == "sync" else
-                                  "async" if self.continue_chunk else "hold")
+                                  "continue" if self.continue_chunk else "hold")
         model: LatencyModel | None = None
         if spec.simulated:
             model = parse_latency(self.latency or (f"ms:{self.latency_ms}"
@@ -93,7 +93,7 @@ class Timing:
         set_(self, "executor", spec.spec)
         set_(self, "latency", model.spec if model else "")
         set_(self, "latency_ms", model.fixed_ms if model else None)
-        set_(self, "continue_chunk", spec.name == "async")
+        set_(self, "continue_chunk", spec.name == "continue")
         set_(self, "_executor", spec)
         set_(self, "_latency", model)
 

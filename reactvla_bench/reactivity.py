@@ -4,7 +4,7 @@ per method and executor, from the rows of ``reactvla-bench sweep``.
 For each env, method (policy, checkpoint, overrides) and executor, a curve: the score at
 each fixed latency point (``ms:L`` or ``steps:D`` rows; other latency models are left out)
 with its 95 % interval. The score is the suite's headline: the success rate (%) for a
-suite whose leaderboard ranks by success (LIBERO), else the normalised return R / (T r_max)
+suite whose leaderboard ranks by success, else the normalised return R / (T r_max)
 (%) where the rows record it (RoboIMI), else the mean cumulative reward. Then
 
 - **AUC**: the normalised area under the curve, (1 / L_max) * integral of the score over

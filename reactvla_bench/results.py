@@ -72,15 +72,13 @@ RESUME_KEY = ("env_id", "policy", "checkpoint_digest", "seed", "timing_mode",
 def legacy_timing(row: Mapping[str, str]) -> tuple[str, str]:
     """The executor and latency model of a row written before those columns existed, as
     its timing columns describe them: sync; simulated, the hold executor at the fixed or
-    measured latency; with continue_chunk, an executor this version no longer has (the old
-    chunk kept running and the new one started at its first action), named so that no new
-    row takes its place."""
+    measured latency, or with continue_chunk the continue executor."""
     if (row.get("timing_mode") or "sync") == "sync":
         return "sync", ""
     fixed = row.get("latency_ms_fixed") or ""
     latency = f"ms:{float(fixed):g}" if fixed else "measured"
     if row.get("continue_chunk") == "1":
-        return "continue-chunk-v0", latency
+        return "continue", latency
     return "hold", latency
 
 

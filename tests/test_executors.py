@@ -148,8 +148,9 @@ def test_rtc_guides_towards_the_rest_of_the_chunk_with_the_papers_weights():
     np.testing.assert_allclose(policy.guided[0][2], [1.0, 1.0])
 
 
-@pytest.mark.parametrize("executor", ["hold", "async", "rtc", "blend:aggregate=latest_only,"
-                                      "threshold=0", "async:horizon=100"])
+@pytest.mark.parametrize("executor", ["hold", "async", "continue", "rtc",
+                                      "blend:aggregate=latest_only,threshold=0",
+                                      "async:horizon=100"])
 @pytest.mark.parametrize("k", [1, 5])
 def test_at_zero_latency_the_executors_that_should_are_sync(executor, k):
     assert executed(executor, "ms:0", k) == executed("sync", None, k)
@@ -252,13 +253,13 @@ def test_bad_latency_specs_are_one_line(spec, problem):
 def test_timing_settings_of_earlier_versions_still_mean_what_they_meant():
     assert Timing("simulated", latency_ms=100).executor == "hold"
     assert Timing("simulated", latency_ms=100).latency == "ms:100"
-    assert Timing("simulated", continue_chunk=True).executor == "async"
+    assert Timing("simulated", continue_chunk=True).executor == "continue"
     assert Timing("simulated").latency == "measured"
     assert Timing().executor == "sync" and Timing().latency == ""
     assert Timing(executor="rtc:horizon=4").mode == "simulated"
     with pytest.raises(SettingError, match="does not apply to the sync executor"):
         Timing(latency="ms:5")
-    with pytest.raises(SettingError, match="is the async executor"):
+    with pytest.raises(SettingError, match="is the continue executor"):
         Timing(executor="hold", continue_chunk=True)
     with pytest.raises(SettingError, match="rtc:beta=-1"):
         Timing(executor="rtc:beta=-1")

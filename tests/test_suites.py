@@ -75,7 +75,9 @@ def test_a_suite_from_another_distribution_plugs_in(tmp_path):
 HARNESS_MODULES = ["cli.py", "config.py", "plan.py", "build.py", "workers.py", "harness.py",
                    "recording.py", "evaluate.py", "results.py", "summary.py", "leaderboard.py",
                    "registry.py", "suites.py", "gymnasium_suite.py", "errors.py", "stats.py",
-                   "serving/server.py", "serving/wire.py", "serving/launch.py"]
+                   "serving/server.py", "serving/wire.py", "serving/launch.py",
+                   "executors/base.py", "executors/chunking.py", "executors/rtc.py",
+                   "latency.py", "reactivity.py"]
 
 
 @pytest.mark.parametrize("module", HARNESS_MODULES)
@@ -198,7 +200,8 @@ def test_results_of_the_previous_version_resume_unchanged(tmp_path):
 
 
 # columns this version writes that the previous one did not
-ADDED_SINCE = {"reference", "normalised_return", "steps_to_max_reward", "term_steps"}
+ADDED_SINCE = {"reference", "normalised_return", "steps_to_max_reward", "term_steps",
+               "executor", "latency_model"}
 
 
 def test_the_previous_file_has_this_versions_columns_but_the_added_ones():

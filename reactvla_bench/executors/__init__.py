@@ -4,6 +4,8 @@ simulation runs on. The contract is in ``base.py``; the built-in strategies are
 - ``sync``: the simulation waits for the policy (latency does not apply);
 - ``hold``: the robot holds while the policy thinks, a chunk starts from its first action;
 - ``async``: the old chunk keeps running, the new one starts at the action meant for now;
+- ``continue``: as ``async``, the new chunk from its first action (earlier versions'
+  ``--continue-chunk``);
 - ``ensemble``: ACT's temporal ensembling;
 - ``blend``: LeRobot asynchronous inference's aggregation;
 - ``rtc``: real-time chunking, for policies that generate by flow or diffusion.
@@ -25,13 +27,20 @@ from typing import Any
 
 from ..errors import SettingError
 from .base import Executor
-from .chunking import AsyncExecutor, BlendExecutor, EnsembleExecutor, HoldExecutor, SyncExecutor
+from .chunking import (
+    AsyncExecutor,
+    BlendExecutor,
+    ContinueExecutor,
+    EnsembleExecutor,
+    HoldExecutor,
+    SyncExecutor,
+)
 from .rtc import RTCExecutor
 
 EXECUTOR_GROUP = "reactvla_bench.executors"
 BUILTIN: dict[str, type[Executor]] = {
-    cls.name: cls for cls in (SyncExecutor, HoldExecutor, AsyncExecutor, EnsembleExecutor,
-                              BlendExecutor, RTCExecutor)}
+    cls.name: cls for cls in (SyncExecutor, HoldExecutor, AsyncExecutor, ContinueExecutor,
+                              EnsembleExecutor, BlendExecutor, RTCExecutor)}
 
 __all__ = ["BUILTIN", "EXECUTOR_GROUP", "Executor", "ExecutorSpec", "executor_names",
            "parse_executor"]

@@ -97,6 +97,18 @@ class AsyncExecutor(Executor):
         return chunk[self._next - 1]
 
 
+class ContinueExecutor(AsyncExecutor):
+    """``continue``: as ``async``, but the new chunk starts at its first action, whatever
+    the delay (the ``--continue-chunk`` of earlier versions, kept so that their results
+    resume and replay unchanged): after the delay the robot executes actions planned for
+    d steps earlier."""
+
+    name = "continue"
+
+    def accept(self, origin: int, chunk: np.ndarray, t: int) -> None:
+        self._chunk, self._next = chunk, 0
+
+
 # ACT's temporal ensembling: w_i = exp(-m i), i = 0 the oldest prediction, m = 0.01
 # (tonyzhaozh/act, imitate_episodes.py: k = 0.01; exp_weights normalised to sum 1).
 ACT_M = 0.01
