@@ -1,4 +1,4 @@
-"""One evaluation episode: the episode loop (docs/architecture.md, "The episode loop").
+"""One evaluation episode: the episode loop (docs/architecture.md, "Latency and execution").
 
 Time is counted in control steps. In ``sync`` timing the simulation waits for the policy, as
 every benchmark does. In simulated timing it does not: each call lets ``d`` control steps
