@@ -41,7 +41,7 @@ def test_malformed_env_kwargs_is_one_line_and_exit_2(tmp_path):
 
 
 def test_collect_writes_the_robomimic_layout(tmp_path):
-    path = tmp_path / "demos.hdf5"
+    path = tmp_path / "demos" / "new" / "demos.hdf5"  # folders that do not exist yet
     out = cli("collect", "--env", "RoboIMI-Transfer-v0", "--episodes", "2", "--seed", "5",
               "--max-steps", "250", "--image-size", "24", "--out", str(path))
     assert out.returncode == 0, out.stderr

@@ -12,6 +12,7 @@ import pytest
 torch = pytest.importorskip("torch")
 
 from reactvla_bench.evaluate import RunConfig, SetupError, evaluate  # noqa: E402
+from reactvla_bench.harness import Timing  # noqa: E402
 
 # policy -> (executed actions per call of the tiny config, policy kwargs to try as well)
 LEARNED = {
@@ -30,6 +31,29 @@ def demos(tmp_path_factory):
                                                         "image_size": 32}, keep_failed=True,
             progress=False)
     return path
+
+
+def check_unguided_is_plain(policy: str, checkpoint: str) -> None:
+    """With no guidance (beta 0) guided inference is the plain sampler: the same chunk from
+    the same noise; with guidance towards a far-off prefix it is another."""
+    import gymnasium as gym
+
+    from reactvla_bench.registry import make_policy
+
+    model = make_policy(policy, checkpoint=checkpoint)
+    env = gym.make("RoboIMI-Transfer-v0", **model.env_kwargs)
+    obs, _ = env.reset(seed=0)
+    env.close()
+    prefix = np.full((3, 16), 0.5, np.float32)
+    weights = np.ones(3, np.float32)
+    chunks = []
+    for beta in (None, 0.0, 5.0):
+        model.generator.manual_seed(0)
+        model.history.clear()
+        chunks.append(model.infer(obs) if beta is None else
+                      model.infer_guided(obs, prefix, weights, beta))
+    np.testing.assert_allclose(chunks[1], chunks[0], rtol=0, atol=1e-5)
+    assert np.abs(chunks[2] - chunks[0]).max() > 1e-3
 
 
 @pytest.mark.parametrize("policy", list(LEARNED))
@@ -59,6 +83,16 @@ def test_policy_trains_and_runs_in_the_harness(policy, demos, tmp_path):
     assert other[0]["error"] == ""
     if policy == "act":  # temporal ensembling queries every step
         assert other[0]["inference_calls"] == "20"
+    # Real-time chunking: the flow and diffusion policies take it, ACT is refused.
+    rtc = RunConfig(**{**config.__dict__, "out": str(tmp_path / "rtc.csv"), "episodes": 1,
+                       "timing": Timing(executor="rtc:horizon=2", latency="steps:1")})
+    if policy == "act":
+        with pytest.raises(SetupError, match="needs a policy with infer_guided"):
+            evaluate(rtc)
+    else:
+        guided = evaluate(rtc).rows[0]
+        assert guided["error"] == "" and guided["executor"] == "rtc:horizon=2"
+        check_unguided_is_plain(policy, str(result.checkpoint))
     # A checkpoint trained for other spaces is one clear error, before any episode.
     with pytest.raises(SetupError, match="does not fit"):
         evaluate(RunConfig(policy=policy, checkpoint=str(result.checkpoint),
