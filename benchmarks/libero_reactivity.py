@@ -8,9 +8,10 @@ come from the scripted pick-and-place of ``libero_scripted_check.py`` (privilege
 positions), recorded on the episodes the run plans (task 0, the lerobot protocol: seed
 1000 + i from initial state i) into an HDF5 file that ``--policy replay`` reads. The sweep
 then goes through the benchmark's library entry point (``evaluate``), the hold and async
-executors at each latency, every point on the same episodes, and prints the reactivity
-table. A replayed plan is open loop: it shows what latency costs a policy that cannot
-react, in LIBERO's own step limit (280 steps at 20 Hz).
+executors at each latency, the plan replayed one action per call and in chunks of ten,
+every point on the same episodes, and prints the reactivity table. A replayed plan is open
+loop: it shows what latency costs a policy that cannot react, within LIBERO's own step
+limit (280 steps at 20 Hz).
 """
 
 from __future__ import annotations
@@ -78,6 +79,8 @@ def main() -> int:
     parser.add_argument("--episodes", type=int, default=5)
     parser.add_argument("--latencies", default="0,100,200", help="ms")
     parser.add_argument("--executors", nargs="+", default=["hold", "async"])
+    parser.add_argument("--chunks", type=int, nargs="+", default=[1, 10],
+                        help="recorded actions per call")
     parser.add_argument("--out", default="libero_reactivity.csv")
     parser.add_argument("--demos", default="libero_scripted_demos.hdf5")
     args = parser.parse_args()
@@ -88,11 +91,13 @@ def main() -> int:
     if not Path(args.demos).is_file():
         print(f"{record(base, Path(args.demos))}/{args.episodes} scripted episodes succeed")
     rows = []
-    for executor in args.executors:
-        for latency in args.latencies.split(","):
-            config = RunConfig(**{**base.__dict__, "timing": Timing(
-                executor=executor, latency=f"ms:{float(latency):g}")})
-            rows += evaluate(config).rows
+    for chunk in args.chunks:
+        for executor in args.executors:
+            for latency in args.latencies.split(","):
+                config = RunConfig(**{**base.__dict__, "policy_kwargs": {"chunk": chunk},
+                                      "timing": Timing(executor=executor,
+                                                       latency=f"ms:{float(latency):g}")})
+                rows += evaluate(config).rows
     print(to_markdown(reactivity_table(rows)))
     errors = [row for row in rows if row.get("error")]
     for row in errors[:3]:

@@ -108,13 +108,17 @@ class ReplayPolicy:
 
     ``checkpoint`` is an HDF5 file of ``reactvla-bench collect``. Running with the seeds the
     demos were recorded with reproduces them (the env is deterministic); past the end of a
-    demo the last action is repeated.
+    demo the last action is repeated. ``chunk=K`` returns the next K recorded actions per
+    call (an open-loop plan in chunks, for the latency benchmark).
     """
 
     reference = True  # a reference point for the leaderboards, not a method
     required_obs = ("state",)
 
-    def __init__(self, checkpoint: str | None = None):
+    def __init__(self, checkpoint: str | None = None, chunk: int = 1):
+        if not isinstance(chunk, int) or isinstance(chunk, bool) or chunk < 1:
+            raise ValueError(f"chunk must be a whole number >= 1, got {chunk!r}")
+        self.chunk = chunk
         if checkpoint is None:
             raise ValueError("policy 'replay' needs --checkpoint DEMOS.hdf5")
         if not Path(checkpoint).is_file():
@@ -141,6 +145,7 @@ class ReplayPolicy:
         self._cursor = 0
 
     def infer(self, obs: dict) -> np.ndarray:
-        index = min(self._cursor, len(self._actions) - 1)
-        self._cursor += 1
-        return self._actions[index][None]
+        last = len(self._actions) - 1
+        rows = [min(self._cursor + j, last) for j in range(self.chunk)]
+        self._cursor += self.chunk
+        return self._actions[rows]
