@@ -13,5 +13,4 @@ for env in RoboIMI-PegSocket-v1 RoboIMI-Transfer-v1; do
       --latency-ms 0,20,50,100,200,400 --executor hold async ensemble blend --out "$out"
   done
 done
-reactvla-bench leaderboard "$out" --table reactivity --out leaderboards/reactivity_scripted.md \
-  --plot leaderboards/reactivity_scripted.png
+bash leaderboards/commands/tables.sh  # the tables, pages and plots

@@ -30,3 +30,9 @@ for format in md latex html; do
 done
 board roboimi_v1_reference.csv --table runs --format md --out roboimi_v1_reference_runs.md
 board roboimi_v1_reference.csv --table terms --format md --out roboimi_v1_reference_terms.md
+# the reactivity benchmark: score against simulated latency per executor
+for name in reactivity_scripted libero_reactivity reactivity_learned; do
+  [ -f $name.csv ] || continue
+  board $name.csv --table reactivity --format md --out $name.md --plot $name.png
+  board $name.csv --table reactivity --format html --out $name.html
+done
