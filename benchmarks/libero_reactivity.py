@@ -54,6 +54,7 @@ def record(config: RunConfig, path: Path) -> int:
     """The scripted actions of every planned episode, by seed; the successes."""
     plan = plan_run(RunConfig(**{**config.__dict__, "checkpoint": None}))
     successes = 0
+    path.parent.mkdir(parents=True, exist_ok=True)
     with h5py.File(path, "w") as file:
         data = file.create_group("data")
         for episode in plan.episodes:
