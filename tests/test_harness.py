@@ -194,6 +194,11 @@ def test_hold_random_and_replay_policies(tmp_path):
     assert replay.rows[0]["cumulative_reward"] == scripted.rows[0]["cumulative_reward"]
     assert replay.rows[0]["success"] == "1"
     assert replay.rows[0]["checkpoint_digest"]
+    # in chunks of ten: the same plan in a tenth of the calls
+    chunked = run(tmp_path, "chunked.csv", policy="replay", checkpoint=str(demos),
+                  episodes=1, seed=3, max_steps=250, policy_kwargs={"chunk": 10})
+    assert chunked.rows[0]["cumulative_reward"] == scripted.rows[0]["cumulative_reward"]
+    assert chunked.rows[0]["inference_calls"] == "25"
 
 
 class _Blinking(gym.Env):
