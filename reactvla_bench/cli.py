@@ -105,6 +105,11 @@ def cmd_list(args: argparse.Namespace) -> int:
     print("policies:")
     for name in policy_names():
         print(f"  {name}")
+    from .executors import executor_class, executor_names
+
+    print("executors (--executor):")
+    for name in executor_names():
+        print(f"  {name:10s} {executor_class(name).summary}")
     return 0
 
 

@@ -28,6 +28,7 @@ class Executor:
     that lack what the executor needs."""
 
     name: ClassVar[str] = ""
+    summary: ClassVar[str] = ""  # one line for ``reactvla-bench list``
     # False for ``sync`` alone: the simulation waits for the policy (no latency applies)
     simulated: ClassVar[bool] = True
     # the policy trait (policies/base.py TRAITS) the executor calls besides ``infer``

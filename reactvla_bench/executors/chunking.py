@@ -19,6 +19,7 @@ class HoldExecutor(Executor):
     earlier versions)."""
 
     name = "hold"
+    summary = "the robot holds while the policy thinks; chunks run whole"
 
     def reset(self) -> None:
         super().reset()
@@ -46,6 +47,7 @@ class SyncExecutor(HoldExecutor):
     not apply."""
 
     name = "sync"
+    summary = "the simulation waits for the policy (no latency)"
     simulated = False
 
 
@@ -60,6 +62,7 @@ class AsyncExecutor(Executor):
     holds. At zero latency (and no ``horizon``) this is ``sync``."""
 
     name = "async"
+    summary = "the old chunk runs on; the new one starts at the action meant for now"
 
     def __init__(self, horizon: int | None = None, **options: Any):
         super().__init__(**options)
@@ -104,6 +107,7 @@ class ContinueExecutor(AsyncExecutor):
     d steps earlier."""
 
     name = "continue"
+    summary = "as async, the new chunk from its first action (--continue-chunk)"
 
     def accept(self, origin: int, chunk: np.ndarray, t: int) -> None:
         self._chunk, self._next = chunk, 0
@@ -122,6 +126,7 @@ class EnsembleExecutor(Executor):
     ``sync``."""
 
     name = "ensemble"
+    summary = "ACT's temporal ensembling: a call every free step, weights exp(-m i)"
 
     def __init__(self, m: float = ACT_M, **options: Any):
         super().__init__(**options)
@@ -191,6 +196,7 @@ class BlendExecutor(Executor):
     chunk's). With ``latest_only`` and threshold 0 at zero latency this is ``sync``."""
 
     name = "blend"
+    summary = "LeRobot async inference: queued steps merged by an aggregate function"
 
     def __init__(self, aggregate: str = "weighted_average", threshold: float = LEROBOT_THRESHOLD,
                  **options: Any):

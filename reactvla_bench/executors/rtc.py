@@ -69,6 +69,7 @@ class RTCExecutor(AsyncExecutor):
     ``horizon``) there is no prefix and this is ``sync``."""
 
     name = "rtc"
+    summary = "real-time chunking: the new chunk inpainted to agree with the old one"
     needs = "infer_guided"
 
     def __init__(self, horizon: int | None = None, beta: float = MAX_GUIDANCE,
