@@ -321,3 +321,27 @@ def test_sweep_usage_errors_are_one_line(tmp_path):
             capture_output=True, text=True, timeout=120)
         assert result.returncode == 2, (extra, result.stderr)
         assert message in result.stderr and result.stderr.count("\n") == 1, result.stderr
+
+
+def test_an_executor_from_another_distribution_plugs_in(tmp_path):
+    from test_run_cli import cli
+
+    dist = tmp_path / "site" / "toy_executor-0.1.dist-info"
+    dist.mkdir(parents=True)
+    (dist / "METADATA").write_text("Metadata-Version: 2.1\nName: toy-executor\nVersion: 0.1\n")
+    (dist / "entry_points.txt").write_text(
+        "[reactvla_bench.executors]\npause = toy_executor:PauseExecutor\n")
+    site = str(tmp_path / "site")
+    listed = cli("list", extra_path=site)
+    assert "pause      each chunk whole, then a pause" in listed.stdout
+    out = tmp_path / "r.csv"
+    run = cli("run", "--policy", "scripted", "--policy-kwargs", "chunk=5", "--env",
+              "RoboIMI-Transfer-v1", "--episodes", "2", "--max-steps", "20", "--workers", "2",
+              "--executor", "pause:pause=2", "--latency", "ms:0", "--out", str(out),
+              extra_path=site)
+    assert run.returncode == 0, run.stderr
+    with open(out, newline="") as handle:
+        rows = list(csv.DictReader(handle))
+    # 5 actions, then 2 held steps: calls at steps 0, 7, 14
+    assert {(row["executor"], row["inference_calls"]) for row in rows} == {("pause:pause=2",
+                                                                           "3")}
