@@ -53,3 +53,37 @@ def test_expert_reset_restarts_the_script(make_env):
             actions.append(action)
         first.append(np.stack(actions))
     np.testing.assert_array_equal(first[0], first[1])
+
+
+@pytest.mark.parametrize("env_id", ["RoboIMI-PegSocket-v1", "RoboIMI-Transfer-v1"])
+def test_a_scripted_chunk_is_the_plan_from_its_observation_on(make_env, env_id):
+    """The executors' contract: a call at step t returns the plan for t, t + 1, ...; a call
+    before the previous chunk ran out re-plans the overlap (async, ensemble), and after
+    held steps the plan resumes where it stopped (hold)."""
+    from reactvla_bench.policies.base import TaskSpec
+    from reactvla_bench.registry import make_policy
+
+    env = make_env(env_id, obs_mode="state")
+    obs, _ = env.reset(seed=3)
+    task = TaskSpec(env_id, "", env.observation_space, env.action_space, 50.0, 3)
+
+    def plan(calls: list[int]) -> list[np.ndarray]:
+        """Chunks of calls at the given steps, every step observed, one observation."""
+        policy = make_policy("scripted", chunk=10)
+        policy.reset(task)
+        chunks, step = [], 0
+        for t in calls:
+            while step < t:
+                policy.observe(obs)
+                step += 1
+            if step == 0 and not chunks:
+                policy.observe(obs)
+            chunks.append(policy.infer(obs))
+        return chunks
+
+    whole = np.concatenate(plan([0, 10, 20]))  # sync: each chunk runs out
+    early = plan([0, 7, 12])  # async: calls with 3 (then 5) actions still queued
+    np.testing.assert_allclose(early[1], whole[7:17], atol=1e-6)
+    np.testing.assert_allclose(early[2], whole[12:22], atol=1e-6)
+    late = plan([0, 14])  # hold: 4 held steps, then the plan goes on from step 10
+    np.testing.assert_allclose(late[1], whole[10:20], atol=1e-6)

@@ -17,6 +17,8 @@ with the socket's measured axis. With ``turns=False`` the arithmetic is that of 
 
 from __future__ import annotations
 
+import copy
+
 from collections.abc import Callable
 from dataclasses import dataclass
 
@@ -149,6 +151,23 @@ class ScriptedExpert:
         self._yaw_start = dict(self._yaw)
         self._yaw_goal = dict(self._yaw)
         self._phase_start_step = 0
+
+    # What ``act`` changes: ``snapshot`` and ``restore`` take the expert back to an earlier
+    # step (the scripted policy re-plans from it when a new chunk overlaps the old one).
+    _STATE = ("_step", "_phase", "_joints", "_start", "_goal", "_command", "_gripper",
+              "_gripper_start", "_yaw", "_yaw_start", "_yaw_goal", "_phase_start_step")
+
+    @property
+    def step(self) -> int:
+        """The step of the plan the next ``act`` is for."""
+        return self._step
+
+    def snapshot(self) -> dict:
+        return {name: copy.deepcopy(getattr(self, name)) for name in self._STATE}
+
+    def restore(self, state: dict) -> None:
+        for name, value in state.items():
+            setattr(self, name, copy.deepcopy(value))
 
     def _phase_at(self, step: int) -> int:
         elapsed = step / CONTROL_HZ

@@ -25,6 +25,12 @@ class ScriptedPolicy:
     With ``chunk > 1`` the expert plans that many steps ahead from one observation, like a
     chunking policy; its phase targets are read from the observation at phase boundaries,
     so a chunk that spans a boundary uses the slightly older observation.
+
+    A chunk is the plan for the steps from its observation on (action j for step t + j, the
+    executors' contract): the policy counts the steps it observes, and a call made before
+    the previous chunk has run out (the async, ensemble, blend and rtc executors) takes the
+    expert back to the current step and plans from there with the new observation. After
+    held steps (the hold executor) the plan resumes where it stopped, as the robot did.
     """
 
     reference = True  # a reference point for the leaderboards, not a method
@@ -45,9 +51,34 @@ class ScriptedPolicy:
             self._experts[task.env_id] = make_expert_for(task.env_id)
         self._expert = self._experts[task.env_id]
         self._expert.reset(task)
+        self._seen = -1  # the env's step: observations seen, less one
+        self._planned = 0  # the env step the expert's next action is for
+        self._snapshots: dict[int, dict] = {}  # env step -> the expert before planning it
+
+    def observe(self, obs: dict) -> None:
+        self._seen += 1
+
+    @property
+    def observes(self) -> bool:  # only a chunk can overlap the next: chunk 1 needs no count
+        return self.chunk > 1
 
     def infer(self, obs: dict) -> np.ndarray:
-        return np.stack([self._expert.act(obs) for _ in range(self.chunk)])
+        expert = self._expert
+        if self.chunk == 1 or not hasattr(expert, "snapshot"):
+            return np.stack([expert.act(obs) for _ in range(self.chunk)])
+        now = self._seen
+        if now < self._planned and now in self._snapshots:  # re-plan the overlap
+            expert.restore(self._snapshots[now])
+            self._planned = now
+        elif now > self._planned:  # held steps: the plan resumes where it stopped
+            self._planned = now
+        self._snapshots = {}
+        actions = []
+        for j in range(self.chunk):
+            self._snapshots[now + j] = expert.snapshot()
+            actions.append(expert.act(obs))
+        self._planned = now + self.chunk
+        return np.stack(actions)
 
 
 class RandomPolicy:
