@@ -225,3 +225,33 @@ def test_success_at_some_step_and_at_the_end_are_both_recorded():
     outcome = run_episode(_Blinking(), RandomPolicy(), "blinking", 0, Timing())
     assert outcome.success and outcome.steps_to_success == 3
     assert not outcome.success_at_end and outcome.steps == 6
+
+
+def test_a_replayed_chunk_is_the_recording_from_its_call_on(tmp_path):
+    import h5py
+
+    from reactvla_bench.policies.base import TaskSpec
+    from reactvla_bench.policies.simple import ReplayPolicy
+
+    path = tmp_path / "demos.hdf5"
+    with h5py.File(path, "w") as file:
+        group = file.create_group("data").create_group("demo_0")
+        group.create_dataset("actions", data=np.arange(30, dtype=np.float32)[:, None])
+        group.attrs["seed"] = 4
+    space = gym.spaces.Box(-100, 100, (1,), np.float32)
+    policy = ReplayPolicy(str(path), chunk=10)
+
+    def calls(steps):
+        policy.reset(TaskSpec("X", "", space, space, 10.0, 4))
+        seen, chunks = -1, []
+        for t in steps:
+            while seen < t:
+                policy.observe({})
+                seen += 1
+            chunks.append(policy.infer({})[:, 0].tolist())
+        return chunks
+
+    assert calls([0, 10]) == [list(range(10)), list(range(10, 20))]  # sync
+    assert calls([0, 7])[1] == list(range(7, 17))  # async: the overlap again
+    assert calls([0, 14])[1] == list(range(10, 20))  # hold: resumes where it stopped
+    assert calls([0, 10, 20, 30])[3] == [29] * 10  # past the end: the last action

@@ -140,7 +140,10 @@ class ReplayPolicy:
     ``checkpoint`` is an HDF5 file of ``reactvla-bench collect``. Running with the seeds the
     demos were recorded with reproduces them (the env is deterministic); past the end of a
     demo the last action is repeated. ``chunk=K`` returns the next K recorded actions per
-    call (an open-loop plan in chunks, for the latency benchmark).
+    call (an open-loop plan in chunks, for the latency benchmark). As the scripted policy's,
+    a chunk is the plan for the steps from its call on: a call before the previous chunk
+    ran out replays the overlap again from the current step, and after held steps the
+    replay resumes where it stopped.
     """
 
     reference = True  # a reference point for the leaderboards, not a method
@@ -173,10 +176,22 @@ class ReplayPolicy:
                            f"(seeds: {sorted(self._demo_by_seed)[:10]}...)")
         with h5py.File(self.path, "r") as file:
             self._actions = file["data"][name]["actions"][()].astype(np.float32)
-        self._cursor = 0
+        self._cursor = 0  # the recorded action for env step ``_planned``
+        self._seen = -1  # the env's step: observations seen, less one
+        self._planned = 0
+
+    def observe(self, obs: dict) -> None:
+        self._seen += 1
+
+    @property
+    def observes(self) -> bool:  # only a chunk can overlap the next
+        return self.chunk > 1
 
     def infer(self, obs: dict) -> np.ndarray:
+        if self.chunk > 1 and self._seen < self._planned:  # replay the overlap again
+            self._cursor -= self._planned - self._seen
         last = len(self._actions) - 1
         rows = [min(self._cursor + j, last) for j in range(self.chunk)]
         self._cursor += self.chunk
+        self._planned = max(self._seen, 0) + self.chunk
         return self._actions[rows]
