@@ -22,7 +22,8 @@ from stamp import stamp
 
 from reactvla_bench.results import TIMING_COLUMNS, read_rows, resume_key
 
-VOLATILE = TIMING_COLUMNS | {"finished_at", "host"}
+# the wall-clock measurements, and the provenance that names the run rather than the episode
+VOLATILE = TIMING_COLUMNS | {"finished_at", "host", "git_commit", "package_version"}
 
 
 def sweep(out: Path, workers: int, args: argparse.Namespace) -> list[dict[str, str]]:
