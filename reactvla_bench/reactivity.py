@@ -11,13 +11,14 @@ suite whose leaderboard ranks by success, else the normalised return R / (T r_ma
   [0, L_max], by the trapezoid rule: the mean score over the latency range, in the score's
   units. The points of a sweep share their seeds, so it is computed per seed and its
   interval is the Student t interval of the per-seed areas (only seeds played at every
-  point count);
+  point count); a curve that misses one of the table's points has no area ("--");
 - **Budget**: the largest latency at which the mean score stays at or above 90 % of its
   0-latency value: the first crossing below that line, interpolated linearly between the
   points around it (">L_max" where it never crosses; "--" without a 0 point or with a
   0-latency score of 0);
 - **Sync**: the method's score when the simulation waits for it (the ``sync`` executor),
-  where the file holds it: the bar that no latency can raise.
+  where the file holds it: the bar that no latency can raise. A method measured in sync
+  alone (the hold policy, a baseline) is a row of its own with that score.
 """
 
 from __future__ import annotations
@@ -126,19 +127,27 @@ def _method_label(rows: list[Mapping[str, str]]) -> str:
 
 def curves(rows: Sequence[Mapping[str, str]]) -> tuple[list[Curve], dict[tuple, Estimate]]:
     """The curves of ``rows`` and the sync scores by (env, method)."""
+    found, sync, _ = _curves(rows)
+    return found, sync
+
+
+def _curves(rows: Sequence[Mapping[str, str]]):
+    """The curves, the sync scores by (env, method), and (policy, reference) by (env,
+    method) of every method."""
     groups: dict[tuple, list[Mapping[str, str]]] = {}
     for row in rows:
         key = (row["env_id"], row["policy"], row.get("checkpoint_digest") or "",
                row.get("policy_kwargs") or "", row.get("env_kwargs") or "",
                row.get("max_steps") or "", row.get("protocol") or "")
         groups.setdefault(key, []).append(row)
-    result, sync = [], {}
+    result, sync, who = [], {}, {}
     for members in groups.values():
         env_id = members[0]["env_id"]
         method = _method_label(members)
         column, success = _score_column(members)
         scale = 100.0 if column == "normalised_return" else 1.0
         reference = is_reference(members[0]["policy"], members)
+        who[(env_id, method)] = (members[0]["policy"], reference)
 
         def value(row: Mapping[str, str]) -> float:
             if success:
@@ -163,7 +172,7 @@ def curves(rows: Sequence[Mapping[str, str]]) -> tuple[list[Curve], dict[tuple, 
             result.append(Curve(env_id, method, members[0]["policy"], executor, reference,
                                 unit, success,
                                 [Point(latency, points[latency]) for latency in sorted(points)]))
-    return result, sync
+    return result, sync, who
 
 
 def _unit_label(latency: float, unit: str) -> str:
@@ -171,7 +180,7 @@ def _unit_label(latency: float, unit: str) -> str:
 
 
 def reactivity_table(rows: Sequence[Mapping[str, str]]) -> Table:
-    found, sync = curves(rows)
+    found, sync, who = _curves(rows)
     if not found:
         raise ValueError("no sweep rows: the reactivity table needs rows of fixed latencies "
                          "(reactvla-bench sweep --latency-ms ... or --delay-steps ...)")
@@ -187,9 +196,18 @@ def reactivity_table(rows: Sequence[Mapping[str, str]]) -> Table:
     columns += [Column("Sync", HIGHER, 1)] if has_sync else []
     columns += [Column(_unit_label(latency, unit), HIGHER, 1) for unit, latency in points]
     units = {c.unit for c in found}
+    # methods measured in sync alone (the hold policy, a baseline): a row with their score
+    curved = {(c.env_id, c.method) for c in found}
+    waiting = [(env_id, method, estimate) for (env_id, method), estimate in sync.items()
+               if (env_id, method) not in curved]
+    sync_policies = {method: who[(env_id, method)][0] for env_id, method, _ in waiting}
+    sync_references = {(env_id, method): who[(env_id, method)][1]
+                       for env_id, method, _ in waiting}
     columns += [Column("AUC", HIGHER, 1),
                 Column("Budget (ms)" if units == {"ms"} else "Budget", HIGHER, 0)]
-    names = short_names({c.method: c.policy for c in found})
+    policies = {c.method: c.policy for c in found}
+    policies.update(sync_policies)
+    names = short_names(policies)
     table_rows = []
     for curve in sorted(found, key=lambda c: (c.env_id, c.reference, c.method, c.executor)):
         by_point = {(curve.unit, p.latency): p.estimate(curve.success) for p in curve.points}
@@ -198,13 +216,19 @@ def reactivity_table(rows: Sequence[Mapping[str, str]]) -> Table:
         cells: list[Cell] = [curve.env_id, executor]
         cells += [sync.get((curve.env_id, curve.method))] if has_sync else []
         cells += [by_point.get(point) for point in points]
-        cells.append(curve.auc())
+        # areas compare only over the same range: a curve missing a point has none
+        complete = all(point in by_point for point in points if point[0] == curve.unit)
+        cells.append(curve.auc() if complete else None)
         budget, beyond = curve.budget()
         unit = "" if len(units) == 1 else " ms" if curve.unit == "ms" else " steps"
         cells.append(None if budget is None else
                      (f">{budget:g}{unit}" if beyond else float(budget)))
         # the legend maps the short name to the method; the executor has its own column
         table_rows.append(Row(names[curve.method], curve.method, curve.reference, cells))
+    for env_id, method, estimate in waiting:
+        cells = [env_id, "sync", estimate] + [None] * (len(columns) - 4)
+        table_rows.append(Row(names[method], method, sync_references[(env_id, method)],
+                              cells))
     notes = [f"Cells: {what.lower()} at each simulated latency (ms; 'st': control steps), "
              "95% intervals in the HTML and CSV formats (Wilson for success, Student t "
              "otherwise), every latency on the same seeds. AUC: the normalised area under "

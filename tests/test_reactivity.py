@@ -70,6 +70,19 @@ def test_the_table_has_a_column_per_point_and_the_scores():
     assert cells["async"][2].value == pytest.approx(11.5)  # the sync score, on every row
 
 
+def test_a_baseline_in_sync_alone_is_a_row_and_partial_curves_have_no_area():
+    rows = sweep_rows() + [row("Toy-v0", "hold", "sync", "", seed, 0.0, reference="1")
+                           for seed in SCORES]
+    rows += [row("Toy-v0", "mine", "blend", "ms:0", seed, 1.0) for seed in SCORES]
+    table = reactivity_table(rows)
+    cells = {(r.name, r.cells[1]): r.cells for r in table.rows}
+    baseline = cells[("hold", "sync")]
+    assert baseline[2].value == 0.0 and baseline[3:] == [None] * 5
+    assert [r.reference for r in table.rows if r.name == "hold"] == [True]
+    assert cells[("mine", "blend")][-2] is None  # one point of three: no area
+    assert cells[("mine", "async")][-2].value == pytest.approx(5.0)
+
+
 def test_success_suites_score_success_with_wilson_intervals():
     rows = [row("LIBERO-Spatial-v0", "replay", "hold", latency, seed, 0.0,
                 success=(seed < 3 if latency == "ms:0" else seed < 1))
