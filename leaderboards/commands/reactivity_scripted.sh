@@ -2,8 +2,8 @@
 # The reactivity benchmark's reference curves: the scripted expert on both RoboIMI v1 tasks,
 # per step (chunk 1) and chunked (chunk 10), under the hold, async, ensemble and blend
 # executors at fixed latencies of 0 to 400 ms, on the evaluation placements (seeds
-# 1000..1004; the committed file holds 1000..1009 for Peg-in-Socket per step and for its
-# hold points in chunks; every point the same seeds). Then the reactivity table and plot.
+# 1000..1004; the committed file holds 1000..1009 for Peg-in-Socket's hold points, per step
+# and in chunks; every point the same seeds). Then the reactivity table and plot.
 # Run from the repository root.
 set -euo pipefail
 out=leaderboards/reactivity_scripted.csv

@@ -147,23 +147,26 @@ class EnsembleExecutor(Executor):
         self._chunks.append((origin, chunk))
 
     def action(self, t: int) -> np.ndarray | None:
-        self.settle(t)
+        if self._pending is not None:
+            self.settle(t)
         chunks = self._chunks
-        if any(t - origin >= len(chunk) for origin, chunk in chunks):
-            # chunks whose last action is for an earlier step are done with
-            chunks = self._chunks = [(o, c) for o, c in chunks if t - o < len(c)]
+        # chunks whose last action is for an earlier step are done with (the oldest first;
+        # a shorter chunk further on is skipped below)
+        while chunks and t - chunks[0][0] >= len(chunks[0][1]):
+            del chunks[0]
         if not chunks:
             return None
-        origin, chunk = chunks[0]
         if len(chunks) == 1:
+            origin, chunk = chunks[0]
             return chunk[t - origin]
-        weights = self._weights.get(len(chunks))
+        rows = [chunk[t - origin] for origin, chunk in chunks if t - origin < len(chunk)]
+        weights = self._weights.get(len(rows))
         if weights is None:
-            weights = self._weights[len(chunks)] = ensemble_weights(len(chunks), self.m)
-        total = weights[0] * chunk[t - origin]
-        for weight, (origin, chunk) in zip(weights[1:], chunks[1:], strict=True):
-            total += weight * chunk[t - origin]
-        return total.astype(chunk.dtype, copy=False)
+            weights = self._weights[len(rows)] = ensemble_weights(len(rows), self.m)
+        total = weights[0] * rows[0]
+        for weight, row in zip(weights[1:], rows[1:], strict=True):
+            total += weight * row
+        return total.astype(rows[0].dtype, copy=False)
 
 
 def ensemble_weights(count: int, m: float = ACT_M) -> np.ndarray:
