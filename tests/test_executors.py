@@ -273,7 +273,7 @@ def sweep(tmp_path: Path, out: str, workers: int, *extra: str) -> list[dict[str,
     result = subprocess.run(
         [sys.executable, "-m", "reactvla_bench", "sweep", "--policy", "scripted",
          "--policy-kwargs", "chunk=5", "--env", "RoboIMI-Transfer-v1", "--episodes", "2",
-         "--seed", "1000", "--max-steps", "60", "--workers", str(workers),
+         "--seed", "1000", "--max-steps", "120", "--workers", str(workers),
          "--out", str(tmp_path / out), *extra],
         capture_output=True, text=True, timeout=600)
     assert result.returncode == 0, result.stderr[-2000:]
@@ -304,7 +304,7 @@ def test_a_sweep_is_deterministic_across_repeats_and_workers(tmp_path):
     result = subprocess.run(
         [sys.executable, "-m", "reactvla_bench", "sweep", "--policy", "scripted",
          "--policy-kwargs", "chunk=5", "--env", "RoboIMI-Transfer-v1", "--episodes", "2",
-         "--seed", "1000", "--max-steps", "60", "--out", str(tmp_path / "one.csv"), *points],
+         "--seed", "1000", "--max-steps", "120", "--out", str(tmp_path / "one.csv"), *points],
         capture_output=True, text=True, timeout=600)
     assert "0 episodes played" in result.stdout and result.returncode == 0
 

@@ -33,6 +33,34 @@ def demos(tmp_path_factory):
     return path
 
 
+def check_ensemble_executor_is_acts_ensembling(checkpoint: str) -> None:
+    """The ensemble executor at zero latency sends ACT's own temporal ensembling's actions."""
+    import gymnasium as gym
+
+    from reactvla_bench.harness import run_episode
+    from reactvla_bench.registry import make_policy
+
+    class Recording(gym.Wrapper):
+        def reset(self, **kwargs):
+            self.actions = []
+            return self.env.reset(**kwargs)
+
+        def step(self, action):
+            self.actions.append(np.array(action))
+            return self.env.step(action)
+
+    sent = []
+    for kwargs, timing in (({"temporal_ensemble_coeff": 0.01}, Timing()),
+                           ({}, Timing(executor="ensemble", latency="ms:0"))):
+        model = make_policy("act", checkpoint=checkpoint, **kwargs)
+        env = Recording(gym.make("RoboIMI-Transfer-v0", max_episode_steps=15, **model.env_kwargs))
+        assert not run_episode(env, model, "RoboIMI-Transfer-v0", 0, timing).error
+        sent.append(np.stack(env.actions))
+        env.close()
+    np.testing.assert_allclose(sent[1], sent[0], rtol=0, atol=1e-6)
+    assert np.abs(np.diff(sent[0], axis=0)).max() > 0  # the actions move: not a trivial match
+
+
 def check_unguided_is_plain(policy: str, checkpoint: str) -> None:
     """With no guidance (beta 0) guided inference is the plain sampler: the same chunk from
     the same noise; with guidance towards a far-off prefix it is another."""
@@ -83,6 +111,7 @@ def test_policy_trains_and_runs_in_the_harness(policy, demos, tmp_path):
     assert other[0]["error"] == ""
     if policy == "act":  # temporal ensembling queries every step
         assert other[0]["inference_calls"] == "20"
+        check_ensemble_executor_is_acts_ensembling(str(result.checkpoint))
     # Real-time chunking: the flow and diffusion policies take it, ACT is refused.
     rtc = RunConfig(**{**config.__dict__, "out": str(tmp_path / "rtc.csv"), "episodes": 1,
                        "timing": Timing(executor="rtc:horizon=2", latency="steps:1")})

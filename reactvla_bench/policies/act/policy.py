@@ -3,21 +3,17 @@
 Open-loop by default: one call returns the first ``n_action_steps`` of the k-step chunk.
 With ``temporal_ensemble_coeff`` (paper: m = 0.01) it queries every step and executes the
 weighted average of every stored prediction for the current step, weights exp(-m i) with
-i = 0 the oldest (reference: ``imitate_episodes.py``, ``exp_weights``)."""
+i = 0 the oldest (reference: ``imitate_episodes.py``, ``exp_weights``). The ``ensemble``
+executor does the same for any policy, and at zero latency gives ACT's very actions."""
 
 from __future__ import annotations
 
 import numpy as np
 import torch
 
+from ...executors.chunking import ensemble_weights
 from ..common.policy import CheckpointPolicy
 from .checkpoint import load_checkpoint
-
-
-def ensemble_weights(count: int, coefficient: float) -> np.ndarray:
-    """Normalised weights of ``count`` predictions for one step, oldest first."""
-    weights = np.exp(-coefficient * np.arange(count))
-    return weights / weights.sum()
 
 
 class TemporalEnsembler:
