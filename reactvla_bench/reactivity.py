@@ -35,8 +35,9 @@ from .stats import wilson_interval
 from .summary import aggregate, is_reference
 
 BUDGET_SHARE = 0.9  # the budget: the score stays at or above 90 % of its 0-latency value
-TIMING_FIELDS = ("timing_mode", "executor", "latency_model", "latency_ms_fixed",
-                 "continue_chunk")
+# the columns that say how time was simulated, and their values for a sync row
+SYNC_TIMING = {"timing_mode": "sync", "executor": "sync", "latency_model": "",
+               "latency_ms_fixed": "", "continue_chunk": ""}
 
 
 @dataclass
@@ -120,8 +121,7 @@ def _point_of(row: Mapping[str, str]) -> tuple[str, float] | None:
 
 def _method_label(rows: list[Mapping[str, str]]) -> str:
     """The method's label as the other tables write it, without the timing."""
-    detimed = [{**row, "timing_mode": "sync", "executor": "sync", "latency_model": "",
-                "latency_ms_fixed": "", "continue_chunk": ""} for row in rows]
+    detimed = [{**row, **SYNC_TIMING} for row in rows]
     return aggregate(detimed)[0].method
 
 

@@ -51,7 +51,7 @@ class SyncExecutor(HoldExecutor):
     simulated = False
 
 
-class AsyncExecutor(Executor):
+class AsyncExecutor(HoldExecutor):
     """``async`` (naive asynchronous execution): the next call starts when no more actions
     are left of the current chunk than the call's expected delay, or, with ``horizon=s``,
     once the chunk's action ``s`` is next (RTC's execution horizon: the cadence of the
@@ -72,11 +72,6 @@ class AsyncExecutor(Executor):
                              f"{horizon!r}")
         self.horizon = horizon
 
-    def reset(self) -> None:
-        super().reset()
-        self._chunk: np.ndarray | None = None
-        self._next = 0
-
     def wants(self, t: int, expected_delay: int) -> bool:
         self.settle(t)
         if self._pending is not None:
@@ -90,14 +85,6 @@ class AsyncExecutor(Executor):
 
     def accept(self, origin: int, chunk: np.ndarray, t: int) -> None:
         self._chunk, self._next = chunk, min(t - origin, len(chunk) - 1)
-
-    def action(self, t: int) -> np.ndarray | None:
-        self.settle(t)
-        chunk = self._chunk
-        if chunk is None or self._next >= len(chunk):
-            return None
-        self._next += 1
-        return chunk[self._next - 1]
 
 
 class ContinueExecutor(AsyncExecutor):
