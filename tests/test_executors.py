@@ -203,13 +203,13 @@ def test_fixed_latencies_round_up_to_control_steps():
 def test_a_profile_is_drawn_from_the_episode_seed():
     model = parse_latency("profile:p0=0,p50=30,p100=90")
     assert model.spec == "profile:p0=0,p50=30,p100=90"
-    draws = lambda seed: [model.episode(seed, 0.02).delay(0.0) for _ in range(1)]  # noqa: E731
-    first = model.episode(5, 0.02)
-    stream = [first.delay(123.0) for _ in range(200)]  # the measured time plays no part
-    again = model.episode(5, 0.02)
-    assert stream == [again.delay(0.0) for _ in range(200)]
-    assert stream != [d for d in (model.episode(6, 0.02).delay(0.0) for _ in range(200))]
-    assert draws(1) == draws(1)
+    def draws(seed: int, measured: float = 0.0) -> list[int]:
+        episode = model.episode(seed, 0.02)
+        return [episode.delay(measured) for _ in range(200)]
+
+    stream = draws(5, measured=123.0)  # the measured time plays no part
+    assert stream == draws(5)
+    assert stream != draws(6)  # another episode, another stream
     # the quantile function: piecewise linear through the points
     knots = model.profiles[0]
     assert quantile(knots, 0.25) == 15.0 and quantile(knots, 0.75) == 60.0
