@@ -57,8 +57,12 @@ def main() -> None:
     print(f"action head incl. conditioning projections at real widths: {head:,}")
     print(f"vision encoder SigLIP2 so400m/16 @256 (frozen): {siglip:,}")
     print(f"text encoder SmolVLM text model, width 2048 (frozen): {text:,}")
-    print(f"total with those encoders: {head + siglip + text:,} "
-          f"(the paper reports 0.39B for its whole model)")
+    print(f"total with those encoders: {head + siglip + text:,}")
+    # Table 1 of the paper lists "0.39B" under "# Params" without saying what it counts; it
+    # matches neither count above (nor the frozen encoders alone), so it stays unreconciled.
+    print("the paper's Table 1 lists 0.39B for ReactVLA without saying what it counts: "
+          f"unreconciled with both counts here ({head / 1e9:.2f}B action head, "
+          f"{(head + siglip + text) / 1e9:.2f}B with the encoders)")
     batch = {"state": torch.randn(2, 16), "instruction": ["insert the peg"] * 2,
              "images": {c: torch.rand(2, 3, 64, 64) for c in config.cameras},
              "actions": torch.randn(2, 16, 16)}

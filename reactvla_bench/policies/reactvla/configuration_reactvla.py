@@ -61,6 +61,13 @@ class ReactVLAConfig(TrainedPolicyConfig):
     loss: str = "pseudo_huber"
     huber_delta: float = 1.0
     inference_steps: int = 2  # paper: 2 in simulation (grid 1 -> 0.5 -> 0), 5 on the robot
+    # --- optimisation as the authors configure it (reference: configuration_imf_attnres.py,
+    # optimizer_lr 1e-4, scheduler_type "none", no EMA of the policy's weights): a constant
+    # rate from the first step and the raw weights. The shared defaults (cosine, 500 warm-up
+    # steps, EMA 0.999) are Diffusion Policy's.
+    warmup_steps: int = 0
+    lr_schedule: str = "constant"
+    ema_decay: float = 0.0
 
     LABEL = "ReactVLA"
 
@@ -96,6 +103,9 @@ SMALL = replace(
     ffn_hidden=swiglu_hidden(256), vision_encoder="resnet18_gn", vision_width=512,
     image_size=96, cameras=("top",), text_encoder="instruction_embedding", text_width=256,
     batch_size=16, learning_rate=3e-4, warmup_steps=200,
+    # Our CPU recipe, not the authors': over a budget of a few thousand steps a cosine decay
+    # and an EMA of the weights steady the last checkpoint (its results were trained so).
+    lr_schedule="cosine", ema_decay=0.999,
 )
 
 # No images at all: state and privileged object poses, for minutes-long CPU training

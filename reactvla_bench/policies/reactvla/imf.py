@@ -36,13 +36,16 @@ def pseudo_huber(error: torch.Tensor, delta: float = 1.0) -> torch.Tensor:
 def sample_times(batch: int, mu: float, sigma: float, flow_matching_fraction: float,
                  generator: torch.Generator | None = None, device: torch.device | str = "cpu",
                  ) -> tuple[torch.Tensor, torch.Tensor]:
-    """(r, t), each (B,): logit-normal sigmoid(N(mu, sigma)), sorted so r <= t, with r = t on
-    the first ``flow_matching_fraction`` of the batch (paper: mu -0.4, sigma 1.0, half)."""
+    """(r, t), each (B,): two independent logit-normal draws sigmoid(N(mu, sigma)) (paper: mu
+    -0.4, sigma 1.0), r set to t on the first ``flow_matching_fraction`` of the batch (paper:
+    half), then sorted so r <= t. The order is the reference's (modeling_imf_attnres.py
+    ``_sample_tr``): r = t comes before the sort, so on the flow-matching half t is one
+    logit-normal draw, not the larger of two."""
     draws = torch.randn(2, batch, generator=generator, device=device) * sigma + mu
-    a, b = torch.sigmoid(draws)
-    t, r = torch.maximum(a, b), torch.minimum(a, b)
+    t, r = torch.sigmoid(draws)
     equal = torch.arange(batch, device=device) < int(flow_matching_fraction * batch)
-    return torch.where(equal, t, r), t
+    r = torch.where(equal, t, r)
+    return torch.minimum(t, r), torch.maximum(t, r)
 
 
 def expand_like(times: torch.Tensor, z: torch.Tensor) -> torch.Tensor:

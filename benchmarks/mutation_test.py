@@ -1,0 +1,156 @@
+"""Mutation testing of the learned policies: plant one-line bugs, one at a time, and see
+which test catches each.
+
+    python benchmarks/mutation_test.py                      # every policy
+    python benchmarks/mutation_test.py --policy reactvla    # one policy
+
+Each mutation replaces one exact line fragment of the package (it must occur exactly once)
+in a scratch copy of the repository, then runs that policy's test files there with pytest
+(-x, stopping at the first failure). A mutation is "caught" when the tests fail, and the
+first failing test is named. The unmutated copy must pass first, and the scratch copy must be
+the one imported (checked), or the run stops. Prints a Markdown table; exit 1 if any mutation
+survived.
+"""
+
+from __future__ import annotations
+
+import argparse
+import os
+import re
+import shutil
+import subprocess
+import sys
+import tempfile
+from dataclasses import dataclass
+from pathlib import Path
+
+from stamp import stamp
+
+ROOT = Path(__file__).resolve().parents[1]
+
+
+@dataclass(frozen=True)
+class Mutation:
+    policy: str
+    bug: str  # what the planted bug does
+    path: str  # relative to the repository root
+    old: str
+    new: str
+
+
+R = "reactvla_bench/policies/reactvla/"
+A = "reactvla_bench/policies/act/"
+D = "reactvla_bench/policies/diffusion/"
+MUTATIONS = [
+    # --- ReactVLA: the bugs the reproduction issue lists, and a few more
+    Mutation("reactvla", "iMF tangent taken along r instead of t", R + "imf.py",
+             "(v_theta.detach(), torch.zeros_like(r), torch.ones_like(t))",
+             "(v_theta.detach(), torch.ones_like(r), torch.zeros_like(t))"),
+    Mutation("reactvla", "original MeanFlow tangent (the sample's e - x, not v_theta)",
+             R + "imf.py", "(v_theta.detach(), torch.zeros_like(r)",
+             "(target.detach(), torch.zeros_like(r)"),
+    Mutation("reactvla", "compound velocity with the wrong sign", R + "imf.py",
+             "compound = u + (t_b - r_b) * du_dt", "compound = u - (t_b - r_b) * du_dt"),
+    Mutation("reactvla", "gradient through du/dt (no stop-gradient)", R + "imf.py",
+             "    du_dt = du_dt.detach()\n", "\n"),
+    Mutation("reactvla", "sampler uses the instantaneous velocity", R + "imf.py",
+             "start = t if instantaneous else r", "start = t"),
+    Mutation("reactvla", "sampler steps toward noise", R + "imf.py",
+             "z = z - (t - r) * velocity_fn", "z = z + (t - r) * velocity_fn"),
+    Mutation("reactvla", "r = t set after sorting (t the larger of two draws)",
+             R + "imf.py", "    t, r = torch.sigmoid(draws)\n",
+             "    t, r = torch.sigmoid(draws).sort(dim=0, descending=True).values\n"),
+    Mutation("reactvla", "time-sampling sigma ignored", R + "imf.py",
+             "* sigma + mu", "+ mu"),
+    Mutation("reactvla", "time-sampling sigma of the paper preset changed",
+             R + "configuration_reactvla.py", "time_sigma: float = 1.0",
+             "time_sigma: float = 0.8"),
+    Mutation("reactvla", "backbone returns its last branch instead of the sum",
+             R + "attnres.py", "return torch.stack(branches).sum(dim=0)",
+             "return branches[-1]"),
+    Mutation("reactvla", "uniform depth mixer (pseudo-query ignored)", R + "attnres.py",
+             '"d,nbld->nbl", self.pseudo_query, keys', '"d,nbld->nbl", 0 * self.pseudo_query, keys'),
+    Mutation("reactvla", "no key normalisation in the depth mixer", R + "attnres.py",
+             "keys = rms_normalize(branches, self.eps)", "keys = branches"),
+    Mutation("reactvla", "r and t tokens swapped", R + "modeling_reactvla.py",
+             "[time_r, time_t, condition, actions]", "[time_t, time_r, condition, actions]"),
+    Mutation("reactvla", "generated actions not unnormalised", R + "modeling_reactvla.py",
+             "self.config.inference_steps)\n        return self.normalizer.unnormalize("
+             '"action", chunk)', "self.config.inference_steps)\n        return chunk"),
+    Mutation("reactvla", "training actions not normalised", R + "modeling_reactvla.py",
+             'actions = self.normalizer.normalize("action", batch["actions"])',
+             'actions = batch["actions"]'),
+]
+
+TESTS = {
+    "reactvla": ["tests/test_reactvla.py", "tests/test_reactvla_oracles.py"],
+    "act": ["tests/test_act.py"],
+    "diffusion": ["tests/test_diffusion.py"],
+}
+
+
+def scratch_copy(into: Path) -> None:
+    for name in ("reactvla_bench", "tests", "benchmarks"):
+        shutil.copytree(ROOT / name, into / name,
+                        ignore=shutil.ignore_patterns("__pycache__", "*.pyc"))
+    for name in ("pyproject.toml", "README.md"):
+        shutil.copy2(ROOT / name, into / name)
+
+
+def run_tests(where: Path, tests: list[str]) -> tuple[bool, str]:
+    env = {**os.environ, "PYTHONPATH": str(where), "PYTHONDONTWRITEBYTECODE": "1"}
+    proc = subprocess.run([sys.executable, "-m", "pytest", "-x", "-q", "-p", "no:cacheprovider",
+                           "-o", "addopts=", *tests], cwd=where, env=env,
+                          capture_output=True, text=True)
+    failed = re.findall(r"^FAILED (\S+)", proc.stdout, flags=re.M)
+    errors = re.findall(r"^ERROR (\S+)", proc.stdout, flags=re.M)
+    first = (failed or errors or [""])[0]
+    return proc.returncode == 0, first.split("::", 1)[-1] if first else proc.stdout[-300:]
+
+
+def main() -> int:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--policy", nargs="+", choices=sorted(TESTS), default=sorted(TESTS))
+    args = parser.parse_args()
+    chosen = [m for m in MUTATIONS if m.policy in args.policy]
+    print(stamp("mutation testing"))
+    print("| policy | planted bug | file | caught by |\n|---|---|---|---|")
+    survived = 0
+    with tempfile.TemporaryDirectory(prefix="mutants-") as tmp:
+        base = Path(tmp) / "base"
+        scratch_copy(base)
+        check = subprocess.run([sys.executable, "-c", "import reactvla_bench; "
+                                "print(reactvla_bench.__file__)"], cwd=base,
+                               env={**os.environ, "PYTHONPATH": str(base)},
+                               capture_output=True, text=True).stdout.strip()
+        if not check.startswith(str(base)):
+            print(f"error: the scratch copy is not the one imported ({check})", file=sys.stderr)
+            return 2
+        for policy in args.policy:
+            ok, detail = run_tests(base, TESTS[policy])
+            if not ok:
+                print(f"error: {policy}'s tests fail before any mutation: {detail}",
+                      file=sys.stderr)
+                return 2
+        for mutation in chosen:
+            work = Path(tmp) / "mutant"
+            shutil.rmtree(work, ignore_errors=True)
+            shutil.copytree(base, work)
+            target = work / mutation.path
+            text = target.read_text()
+            if text.count(mutation.old) != 1:
+                print(f"error: {mutation.path}: the fragment for '{mutation.bug}' occurs "
+                      f"{text.count(mutation.old)} times, not once", file=sys.stderr)
+                return 2
+            target.write_text(text.replace(mutation.old, mutation.new))
+            passed, first = run_tests(work, TESTS[mutation.policy])
+            survived += passed
+            caught = "**survived**" if passed else f"`{first}`"
+            print(f"| {mutation.policy} | {mutation.bug} | {Path(mutation.path).name} | "
+                  f"{caught} |", flush=True)
+    print(f"\n{len(chosen) - survived} of {len(chosen)} caught")
+    return 1 if survived else 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
