@@ -69,7 +69,8 @@ MUTATIONS = [
              R + "attnres.py", "return torch.stack(branches).sum(dim=0)",
              "return branches[-1]"),
     Mutation("reactvla", "uniform depth mixer (pseudo-query ignored)", R + "attnres.py",
-             '"d,nbld->nbl", self.pseudo_query, keys', '"d,nbld->nbl", 0 * self.pseudo_query, keys'),
+             '"d,nbld->nbl", self.pseudo_query, keys',
+             '"d,nbld->nbl", 0 * self.pseudo_query, keys'),
     Mutation("reactvla", "no key normalisation in the depth mixer", R + "attnres.py",
              "keys = rms_normalize(branches, self.eps)", "keys = branches"),
     Mutation("reactvla", "r and t tokens swapped", R + "modeling_reactvla.py",
@@ -82,10 +83,85 @@ MUTATIONS = [
              'actions = batch["actions"]'),
 ]
 
+X = "reactvla_bench/executors/"
+MUTATIONS += [
+    # --- ACT
+    Mutation("act", "ensembling weights newest first", A + "policy.py",
+             "np.stack([c[step - s] for s, c in self.chunks])",
+             "np.stack([c[step - s] for s, c in self.chunks][::-1])"),
+    Mutation("act", "ensembling weights exp(+m i)", X + "chunking.py",
+             "weights = np.exp(-m * np.arange(count))", "weights = np.exp(m * np.arange(count))"),
+    Mutation("act", "ensembling weights not normalised", X + "chunking.py",
+             "return weights / weights.sum()", "return weights"),
+    Mutation("act", "inference samples z from the prior instead of its mean",
+             A + "modeling_act.py",
+             'latent = batch["state"].new_zeros(batch["state"].shape[0], self.config.latent_dim)',
+             'latent = torch.randn(batch["state"].shape[0], self.config.latent_dim)'),
+    Mutation("act", "generated actions not unnormalised", A + "modeling_act.py",
+             'return self.normalizer.unnormalize("action", self(batch, latent))',
+             "return self(batch, latent)"),
+    Mutation("act", "state not normalised", A + "modeling_act.py",
+             '        state = self.normalizer.normalize("state", batch["state"])\n'
+             "        features, positions",
+             '        state = batch["state"]\n        features, positions'),
+    Mutation("act", "positions added to the values too", A + "modeling_act.py",
+             "self.attention(q, k, x, key_padding_mask",
+             "self.attention(q, k, q, key_padding_mask"),
+    Mutation("act", "KL with the wrong sign", A + "modeling_act.py",
+             "(-0.5 * (1 + log_var - mu.pow(2) - log_var.exp()))",
+             "(0.5 * (1 + log_var - mu.pow(2) - log_var.exp()))"),
+    Mutation("act", "L1 over the padded steps too", A + "modeling_act.py",
+             "((predicted - target).abs() * (~is_pad).unsqueeze(-1)).mean()",
+             "(predicted - target).abs().mean()"),
+    Mutation("act", "reparametrisation with sigma^2 for sigma", A + "modeling_act.py",
+             "latent = mu + (0.5 * log_var).exp() * torch.randn_like(mu)",
+             "latent = mu + log_var.exp() * torch.randn_like(mu)"),
+    # --- Diffusion Policy
+    Mutation("diffusion", "epsilon target replaced by the clean actions",
+             D + "modeling_diffusion.py",
+             "F.mse_loss(predicted, noise)", "F.mse_loss(predicted, actions)"),
+    Mutation("diffusion", "forward noising with swapped coefficients", D + "schedulers.py",
+             "abar.sqrt() * x0 + (1 - abar).sqrt() * noise",
+             "(1 - abar).sqrt() * x0 + abar.sqrt() * noise"),
+    Mutation("diffusion", "x_0 estimate with the wrong sign", D + "schedulers.py",
+             "(sample - math.sqrt(1 - abar) * eps)", "(sample + math.sqrt(1 - abar) * eps)"),
+    Mutation("diffusion", "DDIM step away from the noise direction", D + "schedulers.py",
+             "math.sqrt(abar_prev) * x0 + math.sqrt(1 - abar_prev) * eps",
+             "math.sqrt(abar_prev) * x0 - math.sqrt(1 - abar_prev) * eps"),
+    Mutation("diffusion", "DDPM posterior mean with alpha_t for abar_prev", D + "schedulers.py",
+             "(math.sqrt(abar_prev) * beta_t / (1 - abar_t)) * x0",
+             "(math.sqrt(alpha_t) * beta_t / (1 - abar_t)) * x0"),
+    Mutation("diffusion", "inference timesteps in ascending order", D + "schedulers.py",
+             "return [i * ratio for i in range(steps)][::-1]",
+             "return [i * ratio for i in range(steps)]"),
+    Mutation("diffusion", "generated actions not unnormalised", D + "modeling_diffusion.py",
+             'return self.normalizer.unnormalize("action", x)', "return x"),
+    Mutation("diffusion", "image features dropped from the condition",
+             D + "modeling_diffusion.py",
+             "features.append(encoder(frames).view(batch_size, n_obs, -1))",
+             "features.append(0 * encoder(frames).view(batch_size, n_obs, -1))"),
+    Mutation("diffusion", "random crop at inference", D + "modeling_diffusion.py",
+             "random=self.training)", "random=True)"),
+    Mutation("diffusion", "state not normalised", D + "modeling_diffusion.py",
+             'state = self.normalizer.normalize("state", batch["state"])',
+             'state = batch["state"]'),
+]
+
+
+def baseline_tests(prefixes: tuple[str, ...]) -> list[str]:
+    """The tests of test_baseline_oracles.py whose names start with one of ``prefixes``."""
+    path = "tests/test_baseline_oracles.py"
+    names = re.findall(r"^def (test_\w+)", (ROOT / path).read_text(), flags=re.M)
+    return [f"{path}::{name}" for name in names if name.startswith(prefixes)
+            or name == "test_every_model_normalises_its_state_input"]
+
+
 TESTS = {
-    "reactvla": ["tests/test_reactvla.py", "tests/test_reactvla_oracles.py"],
-    "act": ["tests/test_act.py"],
-    "diffusion": ["tests/test_diffusion.py"],
+    "reactvla": ["tests/test_reactvla.py", "tests/test_reactvla_oracles.py",
+                 *baseline_tests(("test_reactvla_",))],
+    "act": ["tests/test_act.py", *baseline_tests(("test_act_",))],
+    "diffusion": ["tests/test_diffusion.py",
+                  *baseline_tests(("test_dp_", "test_diffusion_policy_"))],
 }
 
 

@@ -13,6 +13,7 @@ import signal
 import sys
 from collections.abc import Sequence
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 import gymnasium as gym
 
@@ -20,6 +21,9 @@ from . import __version__
 from .errors import SettingError
 from .registry import env_ids, silence_out_of_date_warnings
 from .suites import DEFAULT_EPISODES
+
+if TYPE_CHECKING:
+    from .evaluate import RunConfig
 
 EXIT_USAGE = 2
 EXIT_INCOMPLETE = 3  # the run finished, but some episode ended in an error or has no row
@@ -158,7 +162,7 @@ def setting_error(error: SettingError) -> UsageError:
     return UsageError(f"{FLAGS.get(error.setting, error.setting)} {error.problem}")
 
 
-def config_from(args: argparse.Namespace, env_id: str, timing) -> "RunConfig":
+def config_from(args: argparse.Namespace, env_id: str, timing) -> RunConfig:
     """The ``RunConfig`` of ``run``'s options (``sweep`` takes them too) with ``timing``."""
     from .evaluate import RunConfig
 

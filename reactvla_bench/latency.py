@@ -67,7 +67,7 @@ def _knots(points: dict[float, float], where: str) -> Knots:
             raise SettingError("latency", f"{where}: percentile {100 * q:g} is not in 0..100")
         if not math.isfinite(value) or value < 0:
             raise SettingError("latency", f"{where}: latency {value} ms is not >= 0")
-    if any(b[1] < a[1] for a, b in zip(knots, knots[1:])):
+    if any(b[1] < a[1] for a, b in zip(knots, knots[1:], strict=False)):
         raise SettingError("latency", f"{where}: the percentiles must not decrease")
     return knots
 

@@ -93,8 +93,9 @@ class Curve:
         if means[0] <= 0:
             return None, False
         line = BUDGET_SHARE * means[0]
-        for (a, ya), (b, yb) in zip(zip(self.points, means), zip(self.points[1:], means[1:]),
-                                    strict=False):
+        steps = zip(zip(self.points, means, strict=True),
+                    zip(self.points[1:], means[1:], strict=True), strict=False)
+        for (a, ya), (b, yb) in steps:
             if yb < line:  # crosses between a and b (ya >= line)
                 return a.latency + (ya - line) / (ya - yb) * (b.latency - a.latency), False
         return self.points[-1].latency, True
@@ -149,7 +150,8 @@ def _curves(rows: Sequence[Mapping[str, str]]):
         reference = is_reference(members[0]["policy"], members)
         who[(env_id, method)] = (members[0]["policy"], reference)
 
-        def value(row: Mapping[str, str]) -> float:
+        def value(row: Mapping[str, str], success: bool = success, column: str = column,
+                  scale: float = scale) -> float:
             if success:
                 return float(int(row["success"]))
             text = row.get(column) or ""

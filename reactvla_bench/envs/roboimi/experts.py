@@ -18,7 +18,6 @@ with the socket's measured axis. With ``turns=False`` the arithmetic is that of 
 from __future__ import annotations
 
 import copy
-
 from collections.abc import Callable
 from dataclasses import dataclass
 
