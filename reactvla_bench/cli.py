@@ -441,6 +441,39 @@ def cmd_leaderboard(args: argparse.Namespace) -> int:
     return 0
 
 
+def cmd_compare(args: argparse.Namespace) -> int:
+    from . import compare, leaderboard
+
+    for path in args.results:
+        if not Path(path).is_file():
+            raise UsageError(f"result file {path!r} does not exist")
+    require("scipy", "compare", "stats")
+    try:
+        rows = leaderboard.read(args.results)
+        a, b = compare.Selector.parse(args.a), compare.Selector.parse(args.b)
+    except ValueError as error:
+        raise UsageError(str(error)) from None
+    for selector in (a, b):
+        if not any(selector.matches(row) for row in rows):
+            policies = sorted({row["policy"] for row in rows})
+            raise UsageError(f"no rows of {selector} in the files (policies there: "
+                             f"{', '.join(policies)})")
+    if args.resamples < 100:
+        raise UsageError(f"--resamples must be at least 100, got {args.resamples}")
+    compare.RESAMPLES = args.resamples
+    try:
+        text = compare.report(rows, a, b, args.env, args.seed)
+    except ValueError as error:
+        raise UsageError(str(error)) from None
+    if args.out:
+        Path(args.out).parent.mkdir(parents=True, exist_ok=True)
+        Path(args.out).write_text(text)
+        print(f"wrote {args.out}")
+    else:
+        print(text, end="")
+    return 0
+
+
 def _plot_or_none(plot_png, data) -> bytes | None:
     """The page's plot, where matplotlib is installed and there is something to plot."""
     try:
@@ -786,6 +819,22 @@ def build_parser() -> argparse.ArgumentParser:
     board.add_argument("--plot", default=None, metavar="FILE.png",
                        help="also plot success or reward against latency")
     board.set_defaults(func=cmd_leaderboard)
+
+    versus = commands.add_parser(
+        "compare", help="paired statistics of two methods evaluated on the same seeds")
+    versus.add_argument("results", nargs="+", help="result CSVs holding both methods")
+    versus.add_argument("--a", required=True, metavar="POLICY[@GLOB]",
+                        help="the first method: a policy, optionally only the checkpoints "
+                             "whose path matches GLOB (its training seeds)")
+    versus.add_argument("--b", required=True, metavar="POLICY[@GLOB]",
+                        help="the second method, likewise")
+    versus.add_argument("--env", nargs="+", default=None,
+                        help="only these envs (default: every env both played)")
+    versus.add_argument("--resamples", type=int, default=10_000,
+                        help="bootstrap resamples (default: 10000)")
+    versus.add_argument("--seed", type=int, default=0, help="the bootstrap's seed")
+    versus.add_argument("--out", default=None, help="output file (default: standard output)")
+    versus.set_defaults(func=cmd_compare)
     return parser
 
 

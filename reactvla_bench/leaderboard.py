@@ -582,6 +582,18 @@ def render(tables: Sequence[Table], fmt: str) -> str:
     return "\n".join(RENDERERS[fmt](table) for table in tables)
 
 
+def score_column(rows: Sequence[Mapping[str, str]]) -> tuple[str, bool]:
+    """The score of the rows: ("success", True), ("normalised_return", False) or
+    ("cumulative_reward", False) (reactivity.py's docstring says when)."""
+    success_envs = {env_id for layout in layouts().values() if layout.metric == "success"
+                    for env_id in layout.env_ids()}
+    if rows and all(row["env_id"] in success_envs for row in rows):
+        return "success", True
+    if rows and all(row.get("normalised_return") for row in rows if not row.get("error")):
+        return "normalised_return", False
+    return "cumulative_reward", False
+
+
 def read(paths: Sequence[str | Path]) -> list[Mapping[str, str]]:
     """The result files' rows, the newest row of each episode."""
     rows = []

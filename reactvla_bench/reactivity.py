@@ -29,8 +29,17 @@ from collections.abc import Mapping, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
 
-from .leaderboard import HIGHER, Cell, Column, Estimate, Row, Table, _mean, short_names
-from .registry import layouts
+from .leaderboard import (
+    HIGHER,
+    Cell,
+    Column,
+    Estimate,
+    Row,
+    Table,
+    _mean,
+    score_column,
+    short_names,
+)
 from .stats import wilson_interval
 from .summary import aggregate, is_reference
 
@@ -101,18 +110,6 @@ class Curve:
         return self.points[-1].latency, True
 
 
-def _score_column(rows: Sequence[Mapping[str, str]]) -> tuple[str, bool]:
-    """The score of the rows: ("success", True), ("normalised_return", False) or
-    ("cumulative_reward", False) (see the module's docstring)."""
-    success_envs = {env_id for layout in layouts().values() if layout.metric == "success"
-                    for env_id in layout.env_ids()}
-    if rows and all(row["env_id"] in success_envs for row in rows):
-        return "success", True
-    if rows and all(row.get("normalised_return") for row in rows if not row.get("error")):
-        return "normalised_return", False
-    return "cumulative_reward", False
-
-
 def _point_of(row: Mapping[str, str]) -> tuple[str, float] | None:
     kind, _, value = (row.get("latency_model") or "").partition(":")
     if kind in ("ms", "steps") and value:
@@ -145,7 +142,7 @@ def _curves(rows: Sequence[Mapping[str, str]]):
     for members in groups.values():
         env_id = members[0]["env_id"]
         method = _method_label(members)
-        column, success = _score_column(members)
+        column, success = score_column(members)
         scale = 100.0 if column == "normalised_return" else 1.0
         reference = is_reference(members[0]["policy"], members)
         who[(env_id, method)] = (members[0]["policy"], reference)
@@ -190,7 +187,7 @@ def reactivity_table(rows: Sequence[Mapping[str, str]]) -> Table:
                     key=lambda item: (item[0] != "ms", item[1]))
     success = all(c.success for c in found)
     what = "Success (%)" if success else ("Norm. return (%)" if all(
-        _score_column([r for r in rows if r["env_id"] == c.env_id])[0] == "normalised_return"
+        score_column([r for r in rows if r["env_id"] == c.env_id])[0] == "normalised_return"
         for c in found) else "Reward")
     columns = [Column("Method", None), Column("Env", None, group=True),
                Column("Executor", None)]
