@@ -629,9 +629,11 @@ def cmd_train(args: argparse.Namespace) -> int:
     if args.env is not None or args.policy_kwargs:
         raise UsageError("--env and --policy-kwargs are for sb3; imitation trainers take "
                          "--data and --config-kwargs")
-    for path in args.data:
+    for path in [*args.data, *(args.val_data or [])]:
         if not Path(path).is_file():
             raise UsageError(f"demonstration file {path!r} does not exist")
+    if args.val_data and set(map(str, args.val_data)) & set(map(str, args.data)):
+        raise UsageError("--val-data must not be one of the --data files")
     if args.steps < 1:
         raise UsageError(f"--steps must be at least 1, got {args.steps}")
     module, _, function = TRAINERS[args.policy].partition(":")
@@ -645,11 +647,16 @@ def cmd_train(args: argparse.Namespace) -> int:
     try:
         result = train(args.data, args.out, config_name=args.config, steps=args.steps,
                        batch_size=args.batch_size, device=args.device, resume=args.resume,
-                       seed=args.seed, checkpoint_every=args.checkpoint_every, **overrides)
+                       seed=args.seed, checkpoint_every=args.checkpoint_every,
+                       val_data=args.val_data, snapshots=args.snapshots, **overrides)
     except (ValueError, TypeError, KeyError) as error:
         raise UsageError(f"cannot train: {error}") from None
     print(f"trained {result.steps} steps in {time.perf_counter() - started:.0f} s "
           f"(final loss {result.final_loss:.4f}); checkpoint: {result.checkpoint}")
+    if result.best_validation is not None:
+        step, loss = result.best_validation
+        print(f"lowest validation loss {loss:.4f} at step {step} "
+              f"(every checkpoint's: {Path(result.checkpoint) / 'training' / 'log.csv'})")
     return 0
 
 
@@ -775,7 +782,13 @@ def build_parser() -> argparse.ArgumentParser:
     fit.add_argument("--batch-size", type=int, default=None, help="default: the config's")
     fit.add_argument("--device", default="cpu")
     fit.add_argument("--seed", type=int, default=0)
-    fit.add_argument("--checkpoint-every", type=int, default=1000)
+    fit.add_argument("--checkpoint-every", type=int, default=1000,
+                     help="steps between checkpoints (and validation losses)")
+    fit.add_argument("--val-data", nargs="+", default=None, metavar="FILE.hdf5",
+                     help="validation demonstrations (other seeds than --data): their loss "
+                          "at every checkpoint goes to OUT/training/log.csv")
+    fit.add_argument("--snapshots", action="store_true",
+                     help="keep every checkpoint under OUT/snapshots/step_N, for selection")
     fit.add_argument("--resume", action="store_true", help="continue the run saved in --out")
     fit.add_argument("--config-kwargs", nargs="*", metavar="KEY=VALUE",
                      help="overrides of the named configuration, e.g. n_blocks=2")

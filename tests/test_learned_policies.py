@@ -33,6 +33,50 @@ def demos(tmp_path_factory):
     return path
 
 
+@pytest.fixture(scope="module")
+def val_demos(tmp_path_factory):
+    from reactvla_bench.collect import collect
+
+    path = tmp_path_factory.mktemp("val") / "val.hdf5"
+    collect("RoboIMI-Transfer-v0", 1, path, seed=500, keep_failed=True, progress=False,
+            env_kwargs={"max_episode_steps": 60, "image_size": 32})
+    return path
+
+
+@pytest.mark.parametrize("policy", ["reactvla", "act", "diffusion"])
+def test_validation_loss_and_snapshots_leave_training_unchanged(policy, demos, val_demos,
+                                                               tmp_path):
+    """Training with validation demos and snapshots gives the very weights of training
+    without them; the log has a line per checkpoint with both losses; every snapshot loads,
+    and recomputing a snapshot's validation loss gives the logged value."""
+    from safetensors.torch import load_file
+
+    from reactvla_bench.policies.common.datasets import load_demos
+    from reactvla_bench.policies.common.training import read_log, validation_loss
+
+    module = importlib.import_module(f"reactvla_bench.policies.{policy}.training")
+    common = dict(config_name="tiny", steps=4, checkpoint_every=2, progress=False)
+    plain = module.train([str(demos)], str(tmp_path / "plain"), **common)
+    checked = module.train([str(demos)], str(tmp_path / "val"), val_data=[str(val_demos)],
+                           snapshots=True, **common)
+    for name in ("model.safetensors", "training/model.safetensors"):
+        a, b = load_file(plain.checkpoint / name), load_file(checked.checkpoint / name)
+        assert a.keys() == b.keys() and all(torch.equal(a[k], b[k]) for k in a)
+    log = read_log(checked.checkpoint)
+    assert [int(r["step"]) for r in log] == [2, 4]
+    assert all(r["val_loss"] and r["train_loss"] for r in log)
+    assert not any(r["val_loss"] for r in read_log(plain.checkpoint))
+    losses = {int(r["step"]): float(r["val_loss"]) for r in log}
+    assert checked.best_validation == min(losses.items(), key=lambda pair: pair[1])
+    loader = importlib.import_module(f"reactvla_bench.policies.{policy}.checkpoint")
+    snapshot = checked.checkpoint / "snapshots" / "step_000002"
+    model, meta = loader.load_checkpoint(str(snapshot))
+    assert meta["train_steps"] == 2 and meta["val_data"] == ["val.hdf5"]
+    validation = load_demos([str(val_demos)], **module.RECIPE.samples(model.config))
+    recomputed = validation_loss(model, validation, "cpu", model.config.batch_size)
+    assert recomputed == pytest.approx(losses[2], rel=1e-4)
+
+
 def check_ensemble_executor_is_acts_ensembling(checkpoint: str) -> None:
     """The ensemble executor at zero latency sends ACT's own temporal ensembling's actions."""
     import gymnasium as gym

@@ -7,7 +7,10 @@
 # ensemble, which calls it at every step) on the evaluation placements (seeds 1000..1009),
 # 400-step episodes, with the hold policy and the scripted expert on the same episodes as
 # the bars to clear. Then the reactivity table and plot. Run from the repository root;
-# checkpoints go to ck/v1/<task>/ (not committed).
+# checkpoints go to ck/v1/<task>/ (not committed). The committed results were made as
+#   bash leaderboards/commands/reactivity_learned.sh                       # PegSocket, 10
+#   EPISODES=5 TASKS=Transfer bash leaderboards/commands/reactivity_learned.sh  # 5 each
+# (the CPU budget: a Transfer episode costs about twice a PegSocket one).
 set -euo pipefail
 steps=${STEPS:-1500}
 out=leaderboards/reactivity_learned.csv

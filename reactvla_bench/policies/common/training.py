@@ -1,11 +1,21 @@
 """The training loop every learned policy shares (``reactvla-bench train --policy P``):
 AdamW, cosine schedule with linear warm-up, gradient clipping, EMA weights, periodic
-checkpoints and resume. A policy brings a ``Recipe``: its configs, its model (which owns a
-``normalizer`` and a ``loss(batch)``), and what samples it reads."""
+checkpoints and resume; with validation demos, the validation loss at every checkpoint;
+with ``snapshots``, every checkpoint kept for selection. A policy brings a ``Recipe``: its
+configs, its model (which owns a ``normalizer`` and a ``loss(batch)``), and what samples it
+reads.
+
+``OUT/training/log.csv`` gets a line per checkpoint: the step, the training wall-clock so
+far, the learning rate, the mean training loss since the last line and the validation loss
+(of the averaged weights that the checkpoint holds, in eval mode, on a fixed spread of at
+most ``VALIDATION_SAMPLES`` validation samples with fixed noise: comparable across steps).
+"""
 
 from __future__ import annotations
 
 import copy
+import csv
+import inspect
 import math
 import time
 from collections.abc import Callable
@@ -43,6 +53,51 @@ class TrainResult:
     steps: int
     seconds: float
     final_loss: float
+    best_validation: tuple[int, float] | None = None  # (step, loss) of the lowest
+
+
+VALIDATION_SAMPLES = 512
+LOG_COLUMNS = ("step", "wall_s", "lr", "train_loss", "val_loss")
+
+
+@torch.no_grad()
+def validation_loss(model: torch.nn.Module, dataset, device: str, batch_size: int,
+                    seed: int = 0) -> float:
+    """The mean loss of ``model`` in eval mode over an even spread of the dataset's samples,
+    with the noise of a fixed seed (the training RNG is left as it was)."""
+    count = min(len(dataset), VALIDATION_SAMPLES)
+    indices = torch.linspace(0, len(dataset) - 1, count).round().long()
+    was_training = model.training
+    model.eval()
+    total = 0.0
+    takes_generator = "generator" in inspect.signature(model.loss).parameters
+    with torch.random.fork_rng(devices=[]):
+        torch.manual_seed(seed)
+        generator = torch.Generator().manual_seed(seed)
+        for chunk in indices.split(batch_size):
+            batch = dataset.batch(chunk, device)
+            # a loss without a generator argument draws from the global RNG, seeded above
+            output = model.loss(batch, generator) if takes_generator else model.loss(batch)
+            total += float(getattr(output, "loss", output)) * len(chunk)
+    model.train(was_training)
+    return total / count
+
+
+def read_log(out_dir: str | Path) -> list[dict[str, str]]:
+    path = Path(out_dir) / "training" / "log.csv"
+    if not path.is_file():
+        return []
+    with path.open(newline="") as handle:
+        return list(csv.DictReader(handle))
+
+
+def _append_log(path: Path, values: dict[str, Any]) -> None:
+    new = not path.is_file()
+    with path.open("a", newline="") as handle:
+        writer = csv.DictWriter(handle, fieldnames=LOG_COLUMNS)
+        if new:
+            writer.writeheader()
+        writer.writerow(values)
 
 
 def cosine_with_warmup(step: int, warmup: int, total: int, schedule: str = "cosine") -> float:
@@ -81,7 +136,8 @@ def data_fields(config: Any, dataset) -> dict[str, Any]:
 def train(recipe: Recipe, data: list[str], out: str, config_name: str = "small",
           steps: int = 5000, batch_size: int | None = None, device: str = "cpu",
           resume: bool = False, seed: int = 0, checkpoint_every: int = 1000,
-          progress: bool = True, **overrides) -> TrainResult:
+          progress: bool = True, val_data: list[str] | None = None, snapshots: bool = False,
+          **overrides) -> TrainResult:
     out_dir = Path(out)
     training_dir = out_dir / "training"
     if resume and (training_dir / "training_state.json").is_file():
@@ -90,6 +146,7 @@ def train(recipe: Recipe, data: list[str], out: str, config_name: str = "small",
         resume = False
         config = recipe.preset(config_name, **overrides)
     dataset = load_demos(data, **recipe.samples(config))
+    validation = load_demos(val_data, **recipe.samples(config)) if val_data else None
     if not resume:
         config = config.with_overrides(**data_fields(config, dataset))
     batch_size = batch_size or config.batch_size
@@ -113,14 +170,29 @@ def train(recipe: Recipe, data: list[str], out: str, config_name: str = "small",
     model.train()
     began = time.perf_counter()
     loss_value = float("nan")
+    earlier = read_log(out_dir) if resume else []
+    wall_before = float(earlier[-1]["wall_s"]) if earlier else 0.0
+    recent: list[float] = []  # training losses since the last log line
 
     def save(step: int) -> None:
-        save_checkpoint(out_dir, ema, recipe.policy, config,
-                        {"train_steps": step, "batch_size": batch_size,
-                         "data": [Path(p).name for p in data]})
+        meta = {"train_steps": step, "batch_size": batch_size,
+                "data": [Path(p).name for p in data]}
+        if val_data:
+            meta["val_data"] = [Path(p).name for p in val_data]
+        save_checkpoint(out_dir, ema, recipe.policy, config, meta)
+        if snapshots:
+            save_checkpoint(out_dir / "snapshots" / f"step_{step:06d}", ema, recipe.policy,
+                            config, meta)
         training_dir.mkdir(parents=True, exist_ok=True)
         save_weights(model, training_dir / "model.safetensors")
         save_optimizer(training_dir, optimizer, {"step": step, "seed": seed})
+        val = validation_loss(ema, validation, device, batch_size) if validation else None
+        _append_log(training_dir / "log.csv", {
+            "step": step, "wall_s": f"{wall_before + time.perf_counter() - began:.1f}",
+            "lr": f"{scheduler.get_last_lr()[0]:.3e}",
+            "train_loss": f"{sum(recent) / len(recent):.5f}" if recent else "",
+            "val_loss": "" if val is None else f"{val:.5f}"})
+        recent.clear()
 
     bar = tqdm(range(start_step, steps), initial=start_step, total=steps, disable=not progress,
                desc=f"train {recipe.policy}", unit="step")
@@ -135,9 +207,14 @@ def train(recipe: Recipe, data: list[str], out: str, config_name: str = "small",
         scheduler.step()
         update_ema(ema, model, config.ema_decay, step)
         loss_value = loss.item()
+        recent.append(loss_value)
         bar.set_postfix(loss=f"{loss_value:.4f}", lr=f"{scheduler.get_last_lr()[0]:.2e}")
         if (step + 1) % checkpoint_every == 0 and step + 1 < steps:
             save(step + 1)
     bar.close()
     save(steps)
-    return TrainResult(out_dir, steps - start_step, time.perf_counter() - began, loss_value)
+    logged = [(int(r["step"]), float(r["val_loss"])) for r in read_log(out_dir)
+              if r.get("val_loss")]
+    best = min(logged, key=lambda pair: pair[1]) if logged else None
+    return TrainResult(out_dir, steps - start_step, time.perf_counter() - began, loss_value,
+                       best)
