@@ -243,3 +243,48 @@ def test_the_harness_shows_a_policy_every_observation():
     assert not outcome.error
     assert len(watcher.seen) == 12  # the reset observation and one after each step but the last
     assert watcher.asked == [1, 6, 11]  # infer every 5 steps, each after observe
+
+
+# the low-dimensional configurations at the tiny sizes
+STATE_TINY = {
+    "reactvla": {"d_model": 32, "n_blocks": 1, "n_heads": 2, "n_kv_heads": 2,
+                 "ffn_hidden": 64, "text_width": 32, "batch_size": 4},
+    "act": {"d_model": 32, "n_heads": 2, "ffn_hidden": 64, "n_encoder_layers": 1,
+            "n_vae_encoder_layers": 1, "latent_dim": 4, "chunk_size": 10,
+            "n_action_steps": 10, "batch_size": 4},
+    "diffusion": {"down_dims": (16, 32), "step_embed_dim": 16, "n_groups": 4,
+                  "train_timesteps": 20, "inference_steps": 5, "horizon": 8,
+                  "n_action_steps": 4, "drop_last": 3, "batch_size": 4},
+}
+
+
+@pytest.mark.parametrize("policy", list(STATE_TINY))
+def test_each_policy_has_a_low_dimensional_variant(policy, demos, tmp_path):
+    """The ``state`` configuration: joint state and object poses, no camera, trained and run
+    on an env that renders nothing (obs_mode=state); its object-pose input matters."""
+    module = importlib.import_module(f"reactvla_bench.policies.{policy}.training")
+    result = module.train([str(demos)], str(tmp_path / "ck"), config_name="state", steps=2,
+                          checkpoint_every=2, progress=False, **STATE_TINY[policy])
+    loader = importlib.import_module(f"reactvla_bench.policies.{policy}.checkpoint")
+    model, _ = loader.load_checkpoint(str(result.checkpoint))
+    assert model.config.use_env_state and not model.config.cameras
+    assert model.config.env_state_dim > 0
+    rows = evaluate(RunConfig(policy=policy, checkpoint=str(result.checkpoint),
+                              env_id="RoboIMI-Transfer-v0", out=str(tmp_path / "r.csv"),
+                              episodes=1, max_steps=12,
+                              env_kwargs={"obs_mode": "state"})).rows
+    assert rows[0]["error"] == "" and int(rows[0]["steps"]) == 12
+    # the object poses reach the action: other poses, another chunk (same noise)
+    from reactvla_bench.policies.common.datasets import load_demos
+
+    data = load_demos([str(demos)], **module.RECIPE.samples(model.config))
+    batch = data.batch(torch.arange(2))
+    moved = {**batch, "env_state": batch["env_state"] + 0.5}
+    model.eval()
+    if policy == "act":
+        first, second = model.generate(batch), model.generate(moved)
+    else:
+        noise = torch.randn(2, model.config.horizon, model.config.action_dim)
+        first = model.generate(batch, noise=noise)
+        second = model.generate(moved, noise=noise)
+    assert not torch.allclose(first, second)

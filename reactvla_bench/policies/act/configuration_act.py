@@ -41,6 +41,9 @@ class ACTConfig(TrainedPolicyConfig):
     # uses frozen BatchNorm, as the reference, and without it GroupNorm trained from scratch
     backbone_weights: str | None = None
     normalization: str = "mean_std"  # reference: qpos and actions by dataset mean and std
+    # condition on the privileged object poses as one more encoder token (ACT on state:
+    # with no cameras, the encoder reads [z, qpos, object poses])
+    use_env_state: bool = False
 
     LABEL = "ACT"
 
@@ -50,7 +53,8 @@ class ACTConfig(TrainedPolicyConfig):
             (self.d_model % self.n_heads == 0, "d_model must be a multiple of n_heads"),
             (self.temporal_ensemble_coeff is None or self.temporal_ensemble_coeff >= 0,
              "temporal_ensemble_coeff must be non-negative"),
-            (bool(self.cameras), "ACT needs at least one camera"),
+            (bool(self.cameras) or self.use_env_state,
+             "ACT needs at least one camera or use_env_state"),
             (self.normalization in ("mean_std", "min_max"),
              "normalization must be mean_std or min_max"),
         ]
@@ -58,6 +62,10 @@ class ACTConfig(TrainedPolicyConfig):
     @property
     def horizon(self) -> int:
         return self.chunk_size
+
+    @property
+    def uses_images(self) -> bool:
+        return bool(self.cameras)
 
 
 # Training as the reference: AdamW lr 1e-5 (backbone too), weight decay 1e-4, a constant
@@ -76,7 +84,12 @@ TINY = replace(SMALL, name="tiny", d_model=32, n_heads=2, ffn_hidden=64, n_encod
                n_vae_encoder_layers=1, latent_dim=4, chunk_size=10, n_action_steps=10,
                cameras=("top", "left_wrist"), image_size=32, warmup_steps=2, batch_size=4)
 
-PRESETS = {config.name: config for config in (PAPER, SMALL, TINY)}
+# Low-dimensional: joint state and object poses, no camera; width 128 so a step of batch 64
+# takes a fraction of a second on 2 CPU cores.
+STATE = replace(SMALL, name="state", cameras=(), use_env_state=True, d_model=128,
+                ffn_hidden=512, batch_size=64)
+
+PRESETS = {config.name: config for config in (PAPER, SMALL, STATE, TINY)}
 
 
 def preset(name: str, **overrides: Any) -> ACTConfig:

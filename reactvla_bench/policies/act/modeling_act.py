@@ -127,11 +127,15 @@ class ACT(nn.Module):
             self.register_buffer("vae_pos", sinusoid_table(2 + config.chunk_size, d)[None],
                                  persistent=False)
         # policy: one backbone shared by the cameras (reference: backbones[0], "HARDCODED")
-        self.backbone = ResNet18GN("frozen_batch" if config.backbone_weights else "group")
-        self.image_projection = nn.Conv2d(ResNet18GN.width, d, 1)
+        if config.cameras:
+            self.backbone = ResNet18GN("frozen_batch" if config.backbone_weights else "group")
+            self.image_projection = nn.Conv2d(ResNet18GN.width, d, 1)
         self.latent_projection = nn.Linear(config.latent_dim, d)
         self.state_projection = nn.Linear(config.state_dim, d)
-        self.extra_pos = nn.Embedding(2, d)  # positions of the latent and state tokens
+        if config.use_env_state:
+            self.env_state_projection = nn.Linear(config.env_state_dim, d)
+        # positions of the latent, state (and object-pose) tokens
+        self.extra_pos = nn.Embedding(2 + int(config.use_env_state), d)
         self.encoder_layers = nn.ModuleList(layer() for _ in range(config.n_encoder_layers))
         self.decoder_layers = nn.ModuleList(
             DecoderLayer(d, config.n_heads, config.ffn_hidden, config.dropout)
@@ -139,8 +143,10 @@ class ACT(nn.Module):
         self.decoder_norm = nn.LayerNorm(d)
         self.queries = nn.Embedding(config.chunk_size, d)
         self.action_head = nn.Linear(d, config.action_dim)
-        self.normalizer = Normalizer({"state": config.state_dim, "action": config.action_dim},
-                                     mode=config.normalization)
+        dims = {"state": config.state_dim, "action": config.action_dim}
+        if config.use_env_state:
+            dims["env_state"] = config.env_state_dim
+        self.normalizer = Normalizer(dims, mode=config.normalization)
         self._image_pos: dict[tuple[int, int], torch.Tensor] = {}
         # reference: Transformer._reset_parameters, which covers the policy's encoder and
         # decoder but not the CVAE encoder (built apart, with PyTorch's default init)
@@ -156,8 +162,9 @@ class ACT(nn.Module):
         vae = count(self.vae_cls, self.vae_state, self.vae_action, self.vae_layers,
                     self.vae_latent) if self.config.use_vae else 0
         total = count(self)
-        return {"vision_encoder": count(self.backbone), "cvae_encoder": vae,
-                "action_head": total - count(self.backbone) - vae, "total": total}
+        vision = count(self.backbone) if self.config.cameras else 0
+        return {"vision_encoder": vision, "cvae_encoder": vae,
+                "action_head": total - vision - vae, "total": total}
 
     def image_pos(self, height: int, width: int, device) -> torch.Tensor:
         key = (height, width)
@@ -186,8 +193,11 @@ class ACT(nn.Module):
             fmap = self.image_projection(self.backbone.feature_map(batch["images"][camera]))
             features.append(fmap.flatten(2).transpose(1, 2))  # (B, h*w, d)
             positions.append(self.image_pos(*fmap.shape[-2:], fmap.device).flatten(1).T)
-        tokens = torch.cat([self.latent_projection(latent)[:, None],
-                            self.state_projection(state)[:, None], *features], 1)
+        extra = [self.latent_projection(latent)[:, None], self.state_projection(state)[:, None]]
+        if self.config.use_env_state:
+            extra.append(self.env_state_projection(
+                self.normalizer.normalize("env_state", batch["env_state"]))[:, None])
+        tokens = torch.cat([*extra, *features], 1)
         pos = torch.cat([self.extra_pos.weight, *positions], 0)[None]
         memory = tokens
         for layer in self.encoder_layers:

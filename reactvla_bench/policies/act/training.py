@@ -11,7 +11,7 @@ from .modeling_act import ACT
 
 def samples(config: ACTConfig) -> dict:
     return {"horizon": config.chunk_size, "cameras": config.cameras,
-            "image_size": config.image_size}
+            "image_size": config.image_size, "use_env_state": config.use_env_state}
 
 
 def build(config: ACTConfig) -> ACT:

@@ -39,6 +39,9 @@ class DiffusionConfig(TrainedPolicyConfig):
     crop_size: int | None = 84
     keypoints: int = 32
     shared_encoder: bool = False
+    # the privileged object poses in the global condition (the reference's low-dimensional
+    # variant conditions on the state vector alone; with no cameras, this is it)
+    use_env_state: bool = False
     # --- DDPM (reference: 100 training steps, squaredcos_cap_v2, epsilon prediction, sample
     # clipping to [-1, 1]; 100 inference steps, DDIM optional)
     train_timesteps: int = 100
@@ -70,6 +73,10 @@ class DiffusionConfig(TrainedPolicyConfig):
              "crop_size must not exceed image_size"),
         ]
 
+    @property
+    def uses_images(self) -> bool:
+        return bool(self.cameras)
+
 
 # Training as the reference: AdamW lr 1e-4, betas (0.95, 0.999), weight decay 1e-6, cosine
 # with 500 warm-up steps (the shared defaults), batch 64; EMA at 0.999 (see README.md).
@@ -85,7 +92,12 @@ TINY = replace(SMALL, name="tiny", down_dims=(16, 32), step_embed_dim=16, n_grou
                train_timesteps=20, inference_steps=20, horizon=8, n_action_steps=4, drop_last=3,
                warmup_steps=2, batch_size=4)
 
-PRESETS = {config.name: config for config in (PAPER, SMALL, TINY)}
+# Low-dimensional (the reference's lowdim policies: the observation vector as the global
+# condition, U-Net 256/512/1024): joint state and object poses, no camera, at the small
+# U-Net's widths and the reference's batch 64.
+STATE = replace(SMALL, name="state", cameras=(), use_env_state=True, batch_size=64)
+
+PRESETS = {config.name: config for config in (PAPER, SMALL, STATE, TINY)}
 
 
 def preset(name: str, **overrides: Any) -> DiffusionConfig:

@@ -63,12 +63,16 @@ class DiffusionPolicyModel(nn.Module):
         names = ["shared"] if config.shared_encoder else list(config.cameras)
         self.encoders = nn.ModuleDict({name: KeypointEncoder(config.keypoints)
                                        for name in names})
-        per_step = config.state_dim + 2 * config.keypoints * len(config.cameras)
+        per_step = config.state_dim + 2 * config.keypoints * len(config.cameras) \
+            + (config.env_state_dim if config.use_env_state else 0)
         self.unet = ConditionalUnet1D(config.action_dim, per_step * config.n_obs,
                                       config.step_embed_dim, config.down_dims,
                                       config.kernel_size, config.n_groups)
         self.schedule = NoiseSchedule(config.train_timesteps, config.clip_sample)
-        self.normalizer = Normalizer({"state": config.state_dim, "action": config.action_dim})
+        dims = {"state": config.state_dim, "action": config.action_dim}
+        if config.use_env_state:
+            dims["env_state"] = config.env_state_dim
+        self.normalizer = Normalizer(dims)
 
     def parameter_counts(self) -> dict[str, int]:
         vision = sum(p.numel() for p in self.encoders.parameters())
@@ -79,11 +83,15 @@ class DiffusionPolicyModel(nn.Module):
         """(B, n_obs * (S + 2K * cameras)) from states (B, n_obs, S) and images
         {camera: (B, n_obs, 3, H, W)}."""
         state = self.normalizer.normalize("state", batch["state"])
+        env_state = self.normalizer.normalize("env_state", batch["env_state"]) \
+            if self.config.use_env_state else None
         if state.dim() == 2:  # n_obs = 1 batches come without the step axis
             state = state[:, None]
-            batch = {**batch, "images": {c: v[:, None] for c, v in batch["images"].items()}}
+            env_state = env_state[:, None] if env_state is not None else None
+            batch = {**batch, "images": {c: v[:, None] for c, v in
+                                         batch.get("images", {}).items()}}
         batch_size, n_obs = state.shape[:2]
-        features = [state]
+        features = [state] if env_state is None else [state, env_state]
         for camera in self.config.cameras:
             frames = batch["images"][camera].flatten(0, 1)  # (B * n_obs, 3, H, W)
             if self.config.crop_size is not None:

@@ -12,7 +12,7 @@ from .modeling_diffusion import DiffusionPolicyModel
 def samples(config: DiffusionConfig) -> dict:
     return {"horizon": config.horizon, "cameras": config.cameras,
             "image_size": config.image_size, "n_obs": config.n_obs,
-            "drop_last": config.drop_last}
+            "drop_last": config.drop_last, "use_env_state": config.use_env_state}
 
 
 RECIPE = Recipe(policy="diffusion", preset=preset, config_from_dict=DiffusionConfig.from_dict,
