@@ -75,6 +75,10 @@ def test_validation_loss_and_snapshots_leave_training_unchanged(policy, demos, v
     validation = load_demos([str(val_demos)], **module.RECIPE.samples(model.config))
     recomputed = validation_loss(model, validation, "cpu", model.config.batch_size)
     assert recomputed == pytest.approx(losses[2], rel=1e-4)
+    # resuming a finished run adds nothing, not even a log line
+    again = module.train([str(demos)], str(tmp_path / "val"), val_data=[str(val_demos)],
+                         snapshots=True, resume=True, **common)
+    assert again.steps == 0 and len(read_log(checked.checkpoint)) == 2
 
 
 def check_ensemble_executor_is_acts_ensembling(checkpoint: str) -> None:

@@ -6,9 +6,10 @@ configs, its model (which owns a ``normalizer`` and a ``loss(batch)``), and what
 reads.
 
 ``OUT/training/log.csv`` gets a line per checkpoint: the step, the training wall-clock so
-far, the learning rate, the mean training loss since the last line and the validation loss
-(of the averaged weights that the checkpoint holds, in eval mode, on a fixed spread of at
-most ``VALIDATION_SAMPLES`` validation samples with fixed noise: comparable across steps).
+far (saving and validation left out), the learning rate, the mean training loss since the
+last line and the validation loss (of the averaged weights that the checkpoint holds, in
+eval mode, on a fixed spread of at most ``VALIDATION_SAMPLES`` validation samples with
+fixed noise: comparable across steps).
 """
 
 from __future__ import annotations
@@ -162,6 +163,8 @@ def train(recipe: Recipe, data: list[str], out: str, config_name: str = "small",
         load_weights(model, training_dir, device)
         load_weights(ema, out_dir, device)
         start_step = load_optimizer(training_dir, optimizer)["step"]
+        if start_step >= steps:  # already trained this far: nothing to add, nothing to log
+            return TrainResult(out_dir, 0, 0.0, float("nan"), _best_validation(out_dir))
     scheduler = torch.optim.lr_scheduler.LambdaLR(
         optimizer, lambda s: cosine_with_warmup(s, config.warmup_steps, steps,
                                                 config.lr_schedule),
@@ -173,8 +176,10 @@ def train(recipe: Recipe, data: list[str], out: str, config_name: str = "small",
     earlier = read_log(out_dir) if resume else []
     wall_before = float(earlier[-1]["wall_s"]) if earlier else 0.0
     recent: list[float] = []  # training losses since the last log line
+    aside = [0.0]  # seconds spent validating and saving, not training
 
     def save(step: int) -> None:
+        saving = time.perf_counter()
         meta = {"train_steps": step, "batch_size": batch_size,
                 "data": [Path(p).name for p in data]}
         if val_data:
@@ -186,9 +191,13 @@ def train(recipe: Recipe, data: list[str], out: str, config_name: str = "small",
         training_dir.mkdir(parents=True, exist_ok=True)
         save_weights(model, training_dir / "model.safetensors")
         save_optimizer(training_dir, optimizer, {"step": step, "seed": seed})
+        aside[0] += time.perf_counter() - saving
+        started = time.perf_counter()
         val = validation_loss(ema, validation, device, batch_size) if validation else None
+        elapsed = started - began - aside[0]  # training alone: no validation, no saving
+        aside[0] += time.perf_counter() - started
         _append_log(training_dir / "log.csv", {
-            "step": step, "wall_s": f"{wall_before + time.perf_counter() - began:.1f}",
+            "step": step, "wall_s": f"{wall_before + elapsed:.1f}",
             "lr": f"{scheduler.get_last_lr()[0]:.3e}",
             "train_loss": f"{sum(recent) / len(recent):.5f}" if recent else "",
             "val_loss": "" if val is None else f"{val:.5f}"})
@@ -213,8 +222,11 @@ def train(recipe: Recipe, data: list[str], out: str, config_name: str = "small",
             save(step + 1)
     bar.close()
     save(steps)
+    return TrainResult(out_dir, steps - start_step, time.perf_counter() - began, loss_value,
+                       _best_validation(out_dir))
+
+
+def _best_validation(out_dir: Path) -> tuple[int, float] | None:
     logged = [(int(r["step"]), float(r["val_loss"])) for r in read_log(out_dir)
               if r.get("val_loss")]
-    best = min(logged, key=lambda pair: pair[1]) if logged else None
-    return TrainResult(out_dir, steps - start_step, time.perf_counter() - began, loss_value,
-                       best)
+    return min(logged, key=lambda pair: pair[1]) if logged else None
