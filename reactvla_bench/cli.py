@@ -388,17 +388,34 @@ def _interrupt(signum, frame):
     raise KeyboardInterrupt
 
 
+def read_results(paths: Sequence[str]) -> list:
+    """The newest row of each episode in the result files, or one line naming the problem."""
+    from . import leaderboard
+
+    for path in paths:
+        if not Path(path).is_file():
+            raise UsageError(f"result file {path!r} does not exist")
+    try:
+        return leaderboard.read(paths)
+    except ValueError as error:  # results.ResultsFileError: one line naming the file
+        raise UsageError(str(error)) from None
+
+
+def emit(text: str, out: str | None) -> None:
+    """``text`` to the file ``out`` (its folder made), or to standard output."""
+    if out:
+        Path(out).parent.mkdir(parents=True, exist_ok=True)
+        Path(out).write_text(text)
+        print(f"wrote {out}")
+    else:
+        print(text, end="")
+
+
 def cmd_leaderboard(args: argparse.Namespace) -> int:
     from . import leaderboard
     from .summary import aggregate
 
-    for path in args.results:
-        if not Path(path).is_file():
-            raise UsageError(f"result file {path!r} does not exist")
-    try:
-        rows = leaderboard.read(args.results)
-    except ValueError as error:  # results.ResultsFileError: one line naming the file
-        raise UsageError(str(error)) from None
+    rows = read_results(args.results)
     aggregates = aggregate(rows)
     if not aggregates:
         raise UsageError("the result files hold no episodes")
@@ -426,12 +443,7 @@ def cmd_leaderboard(args: argparse.Namespace) -> int:
             provenance=leaderboard.provenance_lines(rows, args.results))
     else:
         text = leaderboard.render(tables, args.format)
-    if args.out:
-        Path(args.out).parent.mkdir(parents=True, exist_ok=True)
-        Path(args.out).write_text(text)
-        print(f"wrote {args.out}")
-    else:
-        print(text, end="")
+    emit(text, args.out)
     if args.plot:
         try:
             draw(aggregates if draw is leaderboard.plot else rows, args.plot)
@@ -442,14 +454,11 @@ def cmd_leaderboard(args: argparse.Namespace) -> int:
 
 
 def cmd_compare(args: argparse.Namespace) -> int:
-    from . import compare, leaderboard
+    from . import compare
 
-    for path in args.results:
-        if not Path(path).is_file():
-            raise UsageError(f"result file {path!r} does not exist")
     require("scipy", "compare", "stats")
+    rows = read_results(args.results)
     try:
-        rows = leaderboard.read(args.results)
         a, b = compare.Selector.parse(args.a), compare.Selector.parse(args.b)
     except ValueError as error:
         raise UsageError(str(error)) from None
@@ -465,12 +474,7 @@ def cmd_compare(args: argparse.Namespace) -> int:
         text = compare.report(rows, a, b, args.env, args.seed)
     except ValueError as error:
         raise UsageError(str(error)) from None
-    if args.out:
-        Path(args.out).parent.mkdir(parents=True, exist_ok=True)
-        Path(args.out).write_text(text)
-        print(f"wrote {args.out}")
-    else:
-        print(text, end="")
+    emit(text, args.out)
     return 0
 
 
