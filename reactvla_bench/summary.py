@@ -85,6 +85,14 @@ def measured_calls(row: Mapping[str, str]) -> int:
     return calls - warmup if calls > warmup else calls
 
 
+def checkpoint_label(path: str) -> str:
+    """A checkpoint's folder name; a training snapshot (RUN/snapshots/step_N) is RUN@step_N."""
+    folder = Path(path)
+    if folder.parent.name == "snapshots" and folder.name.startswith("step_"):
+        return f"{folder.parent.parent.name}@{folder.name}"
+    return folder.name
+
+
 @dataclass
 class Aggregate:
     env_id: str
@@ -125,7 +133,7 @@ class Aggregate:
     def method(self) -> str:
         """Policy, with its checkpoint's file name, overrides and timing when they are set."""
         label = self.policy
-        details = [Path(self.checkpoint).name] if self.checkpoint else []
+        details = [checkpoint_label(self.checkpoint)] if self.checkpoint else []
         details += [self.kwargs] if self.kwargs else []
         if details:
             label += f" ({'; '.join(details)})"
