@@ -98,6 +98,29 @@ def test_act_infers_with_the_prior_mean_and_unnormalises():
     torch.testing.assert_close(chunk, LOW + (seen["out"] + 1) * (HIGH - LOW) / 2)
 
 
+def test_act_samples_its_training_latent_with_the_posterior_sigma():
+    """The reparametrisation: z = mu + sigma eps with sigma = exp(log sigma^2 / 2) of the
+    CVAE posterior; in eval mode the reparametrisation noise is the loss's first draw."""
+    torch.manual_seed(0)
+    model = ACT(act_preset("tiny", state_dim=3, action_dim=2, cameras=("top",),
+                           image_size=16)).eval()
+    batch = {"state": torch.randn(4, 3), "actions": torch.randn(4, 10, 2),
+             "action_is_pad": torch.zeros(4, 10, dtype=torch.bool),
+             "images": {"top": torch.rand(4, 3, 16, 16)}}
+    seen = {}
+    original = model.forward
+    model.forward = lambda b, latent: (seen.setdefault("z", latent), original(b, latent))[1]
+    torch.manual_seed(7)
+    model.loss(batch)
+    mu, log_var = model.encode_latent(model.normalizer.normalize("state", batch["state"]),
+                                      model.normalizer.normalize("action", batch["actions"]),
+                                      batch["action_is_pad"])
+    torch.manual_seed(7)
+    eps = torch.randn_like(mu)
+    assert not torch.allclose(log_var, torch.zeros_like(log_var), atol=1e-3)
+    torch.testing.assert_close(seen["z"], mu + torch.exp(0.5 * log_var) * eps)
+
+
 def test_act_positions_go_to_queries_and_keys_not_values():
     """DETR's post-norm layer: with the positions added to the values as well, the output
     would change; here a position change moves the output only through the attention
