@@ -416,7 +416,7 @@ def cmd_leaderboard(args: argparse.Namespace) -> int:
     from .summary import aggregate
 
     rows = read_results(args.results)
-    aggregates = aggregate(rows)
+    aggregates = aggregate(rows, pool_seeds=args.pool_seeds)
     if not aggregates:
         raise UsageError("the result files hold no episodes")
     if args.plot:
@@ -835,6 +835,9 @@ def build_parser() -> argparse.ArgumentParser:
     board.add_argument("--out", default=None, help="output file (default: standard output)")
     board.add_argument("--plot", default=None, metavar="FILE.png",
                        help="also plot success or reward against latency")
+    board.add_argument("--pool-seeds", action="store_true",
+                       help="one entry per training run family: checkpoints named RUN-sN "
+                            "(and their snapshots) pool over their seeds")
     board.set_defaults(func=cmd_leaderboard)
 
     versus = commands.add_parser(

@@ -5,6 +5,7 @@ from __future__ import annotations
 
 import json
 import math
+import re
 import statistics
 from collections.abc import Iterable, Mapping
 from dataclasses import dataclass, field
@@ -128,12 +129,16 @@ class Aggregate:
     best_steps: tuple[tuple[float, int], ...] = ()
     term_steps: dict[str, float] = field(default_factory=dict)  # mean steps per term
     distinction: str = ""  # set by aggregate() where the label alone would be ambiguous
+    seeds_pooled: int = 0  # with pool_seeds: how many checkpoints (training seeds) pooled
 
     @property
     def method(self) -> str:
         """Policy, with its checkpoint's file name, overrides and timing when they are set."""
         label = self.policy
         details = [checkpoint_label(self.checkpoint)] if self.checkpoint else []
+        if self.seeds_pooled:
+            details[-1:] = [f"{Path(self.checkpoint).name}, {self.seeds_pooled} seed"
+                            + ("s" if self.seeds_pooled > 1 else "")]
         details += [self.kwargs] if self.kwargs else []
         if details:
             label += f" ({'; '.join(details)})"
@@ -155,15 +160,31 @@ class Aggregate:
         return self.successes_at_end / self.episodes
 
 
-def aggregate(rows: list[Mapping[str, str]]) -> list[Aggregate]:
+def seed_pool(checkpoint: str) -> str:
+    """The training run family of a checkpoint: its run folder (a snapshot's RUN of
+    RUN/snapshots/step_N) with a trailing training-seed suffix ``-sN`` taken off."""
+    folder = Path(checkpoint)
+    if folder.parent.name == "snapshots" and folder.name.startswith("step_"):
+        folder = folder.parent.parent
+    return str(folder.parent / re.sub(r"-s\d+$", "", folder.name)) if checkpoint else ""
+
+
+def aggregate(rows: list[Mapping[str, str]], pool_seeds: bool = False) -> list[Aggregate]:
     """One aggregate per setting that changes results (env, policy, checkpoint and its
     digest, policy overrides, env arguments, step limit, timing, protocol), in first-seen
-    order; the tasks of an env of several tasks pool into one."""
+    order; the tasks of an env of several tasks pool into one. With ``pool_seeds``, the
+    checkpoints of one training run family (``seed_pool``: ``ck/reactvla-state-s0``,
+    ``-s1``, ... and their snapshots) pool into one entry, labelled with the family and
+    its number of seeds."""
     groups: dict[tuple[str, ...], list[Mapping[str, str]]] = {}
     for row in rows:
-        key = (row["env_id"], row["policy"], row["checkpoint"], kwargs_label(row),
+        checkpoint = row["checkpoint"]
+        digest = row.get("checkpoint_digest") or ""
+        if pool_seeds and checkpoint:
+            checkpoint, digest = seed_pool(checkpoint), ""
+        key = (row["env_id"], row["policy"], checkpoint, kwargs_label(row),
                timing_label(row), row.get("protocol") or "", row.get("max_steps") or "",
-               env_label(row), row.get("checkpoint_digest") or "")
+               env_label(row), digest)
         groups.setdefault(key, []).append(row)
     result = []
     for (env_id, policy, checkpoint, kwargs, timing, protocol, max_steps, env_settings,
@@ -201,6 +222,8 @@ def aggregate(rows: list[Mapping[str, str]]) -> list[Aggregate]:
                              for row in members
                              if row.get("max_reward") and row.get("steps_to_max_reward")),
             term_steps=_mean_terms(members),
+            seeds_pooled=len({row["checkpoint"] for row in members})
+            if pool_seeds and checkpoint else 0,
         ))
     _distinguish(result)
     _relate_to_expert(result)

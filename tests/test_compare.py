@@ -149,3 +149,23 @@ def test_the_command_prints_the_table_and_refuses_bad_input_in_one_line(tmp_path
         assert len(bad.stderr.strip().splitlines()) == 1 and "Traceback" not in bad.stderr
     missing = cli(str(tmp_path / "none.csv"), "--a", "a", "--b", "b")
     assert missing.returncode == 2 and "does not exist" in missing.stderr
+
+
+def test_pooling_seeds_makes_one_entry_per_training_run_family():
+    """Checkpoints RUN-s0, RUN-s1 (snapshots included) pool into one entry with every
+    episode; without pooling they are two."""
+    from reactvla_bench.summary import aggregate, seed_pool
+
+    assert seed_pool("ck/Peg/act-state-s12/snapshots/step_000500") == "ck/Peg/act-state"
+    assert seed_pool("ck/Peg/act-state-s0") == "ck/Peg/act-state"
+    assert seed_pool("ck/Peg/act-small") == "ck/Peg/act-small"
+    rows = [row("a", s, 1.0 * s, checkpoint="ck/a-state-s0/snapshots/step_000500",
+                checkpoint_digest="d0") for s in range(3)]
+    rows += [row("a", s, 10.0 + s, checkpoint="ck/a-state-s1/snapshots/step_001000",
+                 checkpoint_digest="d1") for s in range(3)]
+    rows += [row("hold", s, 0.0) for s in range(3)]
+    assert len([a for a in aggregate(rows) if a.policy == "a"]) == 2
+    pooled = {a.policy: a for a in aggregate(rows, pool_seeds=True)}
+    assert pooled["a"].episodes == 6 and pooled["a"].seeds_pooled == 2
+    assert pooled["a"].reward_mean == pytest.approx(6.0)
+    assert pooled["a"].method == "a (a-state, 2 seeds)" and pooled["hold"].method == "hold"

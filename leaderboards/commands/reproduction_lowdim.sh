@@ -52,6 +52,12 @@ for task in ${TASKS:-PegSocket Transfer}; do
     done
   done
 done
+# the tables: each method's seeds pooled (3 x 50 episodes), then one row per checkpoint
+reactvla-bench leaderboard "$out" --pool-seeds --table roboimi --format md \
+  --out leaderboards/reproduction_lowdim.md
+reactvla-bench leaderboard "$out" --table runs --format md \
+  --out leaderboards/reproduction_lowdim_runs.md
 for b in act diffusion; do
-  reactvla-bench compare "$out" --a 'reactvla@*reactvla-state-s*' --b "$b@*$b-state-s*"
+  reactvla-bench compare "$out" --a 'reactvla@*reactvla-state-s*' --b "$b@*$b-state-s*" \
+    --out "leaderboards/reproduction_lowdim_reactvla_vs_$b.md"
 done
