@@ -1,16 +1,20 @@
 """Playing a plan's episodes: in this process, or in a pool of spawned worker processes.
 
-Each worker builds its own ``Player`` from the plan and takes ``Episode`` values from a
-shared queue; rows come back to this process, which alone writes the results file. An
-episode's result never depends on which worker played it.
+Each worker builds its own ``Player`` from the plan and takes ``Episode`` values from its
+task queue; rows come back to this process, which alone writes the results file, each
+worker's through a pipe of its own: a worker killed in the middle of a message (SIGKILL,
+the OOM killer) then leaves a broken pipe that only it used, never a lock that the other
+workers would wait on for ever, as a queue shared by every worker would. An episode's
+result never depends on which worker played it.
 """
 
 from __future__ import annotations
 
 import ctypes
 import multiprocessing as mp
+import multiprocessing.connection
 import os
-import queue as queue_module
+import pickle
 import signal
 import sys
 import threading
@@ -49,8 +53,10 @@ def _die_with_parent(parent: int) -> None:
     threading.Thread(target=watch, daemon=True, name="parent-watchdog").start()
 
 
-def _worker(plan: Plan, tasks: mp.Queue, results: mp.Queue, worker_id: int,
+def _worker(plan: Plan, tasks: mp.Queue, results: Any, worker_id: int,
             parent: int) -> None:
+    """Plays the episodes of ``tasks`` until ``None``; every message goes to ``results``,
+    the sending end of this worker's own pipe."""
     _die_with_parent(parent)
     silence_out_of_date_warnings()  # as the CLI that started this worker does
     signal.signal(signal.SIGINT, signal.SIG_IGN)  # the parent handles Ctrl-C
@@ -62,9 +68,9 @@ def _worker(plan: Plan, tasks: mp.Queue, results: mp.Queue, worker_id: int,
     try:
         player = Player(plan)
     except Exception as error:  # noqa: BLE001
-        results.put(("fatal", worker_id, str(error)))
+        results.send(("fatal", worker_id, str(error)))
         return
-    results.put(("ready", worker_id, None))
+    results.send(("ready", worker_id, None))
     try:
         while (episode := tasks.get()) is not None:
             try:
@@ -72,10 +78,10 @@ def _worker(plan: Plan, tasks: mp.Queue, results: mp.Queue, worker_id: int,
             except Exception as error:  # noqa: BLE001 - a harness fault: this episode only
                 row = crash_row(plan, episode, f"the worker failed: {type(error).__name__}: "
                                                f"{error}")
-            results.put(("row", worker_id, row))
+            results.send(("row", worker_id, row))
     finally:
         player.close()
-        results.put(("exit", worker_id, None))
+        results.send(("exit", worker_id, None))
 
 
 def crash_row(plan: Plan, episode: Episode, error: str) -> dict[str, Any]:
@@ -93,10 +99,9 @@ def _play_in_workers(plan: Plan, episodes: list[Episode],
     successor for the episodes still to play. The episodes of a sequence all go to the
     worker that took its first, in order."""
     context = mp.get_context("spawn")  # MuJoCo's EGL contexts cannot cross a fork
-    results = context.Queue()
     pending = deque(episodes)
-    workers: dict[int, tuple[Any, Any]] = {}  # id -> (process, its task queue)
-    queues: list[Any] = [results]
+    workers: dict[int, tuple[Any, Any, Any]] = {}  # id -> (process, task queue, its pipe)
+    queues: list[Any] = []
     in_flight: dict[int, Episode] = {}
     ready: set[int] = set()
     announced = False
@@ -106,11 +111,13 @@ def _play_in_workers(plan: Plan, episodes: list[Episode],
         worker_id = len(queues)
         tasks = context.Queue()
         queues.append(tasks)
+        reader, writer = context.Pipe(duplex=False)
         process = context.Process(target=_worker,
-                                  args=(plan, tasks, results, worker_id, os.getpid()),
+                                  args=(plan, tasks, writer, worker_id, os.getpid()),
                                   daemon=True)
         process.start()
-        workers[worker_id] = (process, tasks)
+        writer.close()  # the worker holds the only sending end: its death is an EOF here
+        workers[worker_id] = (process, tasks, reader)
 
     owner: dict[str, int] = {}  # sequence -> the worker that plays it (episodes in order)
 
@@ -136,58 +143,74 @@ def _play_in_workers(plan: Plan, episodes: list[Episode],
         else:  # nothing left, or only other workers' sequences: it closes and says goodbye
             tasks.put(None)
 
+    def bury(worker: int) -> Iterator[dict[str, Any]]:
+        """A worker gone without saying goodbye: a crash row for what it was playing (and
+        the rest of that sequence), and a successor while episodes remain."""
+        nonlocal early_deaths
+        process, _, reader = workers.pop(worker)
+        process.join(timeout=10)
+        reader.close()
+        episode = in_flight.pop(worker, None)
+        if episode is not None:
+            yield crash_row(plan, episode, f"worker process died (exit code "
+                                           f"{process.exitcode})")
+            # its sequence's stream is lost: the rest of it cannot be played here
+            # (--retry-errors plays the whole sequence again)
+            for later in [e for e in pending if episode.sequence is not None
+                          and e.sequence == episode.sequence]:
+                pending.remove(later)
+                yield crash_row(plan, later, "an earlier episode of its sequence was lost "
+                                             "with its worker")
+        elif worker not in ready:
+            early_deaths += 1
+            if early_deaths >= MAX_EARLY_DEATHS:
+                raise SetupError(f"worker processes die before they are ready "
+                                 f"(exit code {process.exitcode})") from None
+        if pending and len(workers) < plan.config.workers:
+            spawn()
+
     for _ in range(min(plan.config.workers, len(episodes))):
         spawn()
     try:
         while workers:
-            try:
-                kind, worker, payload = results.get(timeout=0.5)
-            except queue_module.Empty:
-                for worker, (process, _) in list(workers.items()):
-                    if process.is_alive():
-                        continue
-                    del workers[worker]  # died without saying goodbye
-                    episode = in_flight.pop(worker, None)
-                    if episode is not None:
-                        yield crash_row(plan, episode, f"worker process died (exit code "
-                                                       f"{process.exitcode})")
-                        # its sequence's stream is lost: the rest of it cannot be played
-                        # here (--retry-errors plays the whole sequence again)
-                        for later in [e for e in pending if episode.sequence is not None
-                                      and e.sequence == episode.sequence]:
-                            pending.remove(later)
-                            yield crash_row(plan, later, "an earlier episode of its "
-                                                         "sequence was lost with its worker")
-                    elif worker not in ready:
-                        early_deaths += 1
-                        if early_deaths >= MAX_EARLY_DEATHS:
-                            raise SetupError(f"worker processes die before they are ready "
-                                             f"(exit code {process.exitcode})") from None
-                    if pending and len(workers) < plan.config.workers:
-                        spawn()
+            by_pipe = {entry[2]: worker for worker, entry in workers.items()}
+            arrived = mp.connection.wait(list(by_pipe), timeout=0.5)
+            if not arrived:  # a worker that died without closing its pipe yet
+                for worker, (process, _, _) in list(workers.items()):
+                    if not process.is_alive():
+                        yield from bury(worker)
                 continue
-            if worker not in workers:
-                continue  # a message of a worker already given up for dead
-            if kind == "fatal":
-                raise SetupError(payload)
-            if kind == "ready":
-                ready.add(worker)
-                if not announced:
-                    on_ready()
-                    announced = True
-                dispatch(worker)
-            elif kind == "row":
-                in_flight.pop(worker, None)
-                yield payload
-                dispatch(worker)
-            elif kind == "exit":
-                process = workers.pop(worker)[0]
-                process.join(timeout=10)
+            for pipe in arrived:
+                worker = by_pipe[pipe]
+                if worker not in workers:
+                    continue  # buried in this round already
+                try:
+                    kind, _, payload = pipe.recv()
+                except (EOFError, OSError, pickle.UnpicklingError):
+                    yield from bury(worker)  # died, perhaps in the middle of a message
+                    continue
+                if kind == "fatal":
+                    raise SetupError(payload)
+                if kind == "ready":
+                    ready.add(worker)
+                    if not announced:
+                        on_ready()
+                        announced = True
+                    dispatch(worker)
+                elif kind == "row":
+                    in_flight.pop(worker, None)
+                    yield payload
+                    dispatch(worker)
+                elif kind == "exit":
+                    process, _, reader = workers.pop(worker)
+                    process.join(timeout=10)
+                    reader.close()
     finally:
-        for process, _ in workers.values():
+        for process, _, reader in workers.values():
             if process.is_alive():
                 process.terminate()
             process.join(timeout=10)
+            reader.close()
         # Episodes never taken stay buffered in a task queue; without this the parent
         # would wait at exit for a pipe no worker reads any more (a long run interrupted).
         for channel in queues:

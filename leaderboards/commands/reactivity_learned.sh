@@ -3,10 +3,9 @@
 # configurations) trained on 50 scripted demos of RoboIMI v1 (400 steps each, seeds 0..49)
 # with a CPU budget of STEPS optimiser steps at batch 16, then swept over fixed latencies of
 # 0 to 400 ms under the hold, async, ensemble and rtc executors (rtc for the flow and
-# diffusion policies only; Diffusion Policy samples with 10 DDIM steps and, for cost, skips
-# ensemble, which calls it at every step) on the evaluation placements (seeds 1000..1009),
-# 400-step episodes, with the hold policy and the scripted expert on the same episodes as
-# the bars to clear. Then the reactivity table and plot. Run from the repository root;
+# diffusion policies only; Diffusion Policy samples with 10 DDIM steps) on the evaluation
+# placements (seeds 1000..1009), 400-step episodes, with the hold policy and the scripted
+# expert on the same episodes as the bars to clear. Then the reactivity table and plot. Run from the repository root;
 # checkpoints go to ck/v1/<task>/ (not committed). The committed results were made as
 #   bash leaderboards/commands/reactivity_learned.sh                       # PegSocket, 10
 #   EPISODES=5 TASKS=Transfer bash leaderboards/commands/reactivity_learned.sh  # 5 each
@@ -35,6 +34,6 @@ for task in ${TASKS:-PegSocket}; do
     "${common[@]}" --executor sync hold async ensemble
   reactvla-bench sweep --policy diffusion --checkpoint "ck/v1/$task/diffusion-small" \
     --policy-kwargs sampler=ddim inference_steps=10 --env "$env" "${common[@]}" \
-    --executor sync hold async rtc
+    --executor sync hold async ensemble rtc
 done
 bash leaderboards/commands/tables.sh  # the tables, pages and plots
