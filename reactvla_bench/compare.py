@@ -20,8 +20,8 @@ each. Rows with an error are left out and counted. Per env:
   with a bootstrap interval.
 
 **Aggregate over tasks** (rliable's interquartile mean): per method, a score matrix of runs
-by tasks, the tasks being the envs of the files (and the task ids of a suite of several
-tasks, LIBERO's 40 say), the runs its checkpoints (or its episodes, where it has a single
+by tasks, the tasks being the envs of the files (and the task ids of an env of several
+tasks, 40 say), the runs its checkpoints (or its episodes, where it has a single
 checkpoint: said in the output), each entry the run's mean score on the task (success in %
 for a suite ranked by success, else the score above). The IQM is the 25 % trimmed mean of
 all entries (``scipy.stats.trim_mean``); its interval resamples the runs within each task

@@ -77,7 +77,7 @@ HARNESS_MODULES = ["cli.py", "config.py", "plan.py", "build.py", "workers.py", "
                    "registry.py", "suites.py", "gymnasium_suite.py", "errors.py", "stats.py",
                    "serving/server.py", "serving/wire.py", "serving/launch.py",
                    "executors/base.py", "executors/chunking.py", "executors/rtc.py",
-                   "latency.py", "reactivity.py"]
+                   "latency.py", "reactivity.py", "compare.py"]
 
 
 @pytest.mark.parametrize("module", HARNESS_MODULES)
