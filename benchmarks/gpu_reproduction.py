@@ -3,7 +3,7 @@
 references do, evaluate them on the test seeds, and compare.
 
     python benchmarks/gpu_reproduction.py --out gpu_run --device cuda       # the device run
-    python benchmarks/gpu_reproduction.py --out /tmp/tiny --tiny            # CPU, seconds
+    python benchmarks/gpu_reproduction.py --out tiny_run --tiny             # CPU, a minute
 
 The protocol is the low-dimensional reproduction's (leaderboards/commands/
 reproduction_lowdim.sh): demos of seeds 0.., validation demos and rollouts from seed 500,
