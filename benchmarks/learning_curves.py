@@ -31,6 +31,7 @@ from pathlib import Path
 import numpy as np
 
 from reactvla_bench.cli import parse_key_values
+from reactvla_bench.compare import score_of
 from reactvla_bench.config import RunConfig
 from reactvla_bench.evaluate import evaluate
 from reactvla_bench.leaderboard import read, score_column
@@ -48,14 +49,6 @@ def snapshots(run: Path) -> list[tuple[int, Path]]:
 
 def policy_of(snapshot: Path) -> str:
     return json.loads((snapshot / "config.json").read_text())["policy"]
-
-
-def score(row: dict, column: str) -> float:
-    if column == "success":
-        return 100.0 * int(row["success"])
-    if column == "normalised_return":
-        return 100.0 * float(row["normalised_return"])
-    return float(row["cumulative_reward"])
 
 
 def main() -> int:
@@ -104,7 +97,7 @@ def main() -> int:
             members = by_checkpoint.get(str(snapshot), [])
             if not members:
                 continue
-            value = float(np.mean([score(r, column) for r in members]))
+            value = float(np.mean([score_of(r, column) for r in members]))
             success = 100.0 * float(np.mean([int(r["success"]) for r in members]))
             wall = float(log[step]["wall_s"]) if step in log else float("nan")
             points.append((step, snapshot, value))

@@ -86,12 +86,19 @@ def measured_calls(row: Mapping[str, str]) -> int:
     return calls - warmup if calls > warmup else calls
 
 
-def checkpoint_label(path: str) -> str:
-    """A checkpoint's folder name; a training snapshot (RUN/snapshots/step_N) is RUN@step_N."""
+def run_of(path: str) -> tuple[Path, str]:
+    """(run folder, snapshot name) of a checkpoint: a training snapshot RUN/snapshots/step_N
+    is (RUN, "step_N"); any other checkpoint is its own run, ("" for the snapshot)."""
     folder = Path(path)
     if folder.parent.name == "snapshots" and folder.name.startswith("step_"):
-        return f"{folder.parent.parent.name}@{folder.name}"
-    return folder.name
+        return folder.parent.parent, folder.name
+    return folder, ""
+
+
+def checkpoint_label(path: str) -> str:
+    """A checkpoint's folder name; a training snapshot (RUN/snapshots/step_N) is RUN@step_N."""
+    run, step = run_of(path)
+    return f"{run.name}@{step}" if step else run.name
 
 
 @dataclass
@@ -135,10 +142,12 @@ class Aggregate:
     def method(self) -> str:
         """Policy, with its checkpoint's file name, overrides and timing when they are set."""
         label = self.policy
-        details = [checkpoint_label(self.checkpoint)] if self.checkpoint else []
-        if self.seeds_pooled:
-            details[-1:] = [f"{Path(self.checkpoint).name}, {self.seeds_pooled} seed"
-                            + ("s" if self.seeds_pooled > 1 else "")]
+        details = []
+        if self.seeds_pooled:  # the checkpoint is the run family
+            plural = "s" if self.seeds_pooled > 1 else ""
+            details.append(f"{Path(self.checkpoint).name}, {self.seeds_pooled} seed{plural}")
+        elif self.checkpoint:
+            details.append(checkpoint_label(self.checkpoint))
         details += [self.kwargs] if self.kwargs else []
         if details:
             label += f" ({'; '.join(details)})"
@@ -163,10 +172,10 @@ class Aggregate:
 def seed_pool(checkpoint: str) -> str:
     """The training run family of a checkpoint: its run folder (a snapshot's RUN of
     RUN/snapshots/step_N) with a trailing training-seed suffix ``-sN`` taken off."""
-    folder = Path(checkpoint)
-    if folder.parent.name == "snapshots" and folder.name.startswith("step_"):
-        folder = folder.parent.parent
-    return str(folder.parent / re.sub(r"-s\d+$", "", folder.name)) if checkpoint else ""
+    if not checkpoint:
+        return ""
+    run, _ = run_of(checkpoint)
+    return str(run.parent / re.sub(r"-s\d+$", "", run.name))
 
 
 def aggregate(rows: list[Mapping[str, str]], pool_seeds: bool = False) -> list[Aggregate]:
