@@ -108,15 +108,25 @@ def method_rows(rows: Sequence[Mapping[str, str]], selector: Selector, env_id: s
     return Method(selector, units, checkpoints, errors)
 
 
-def paired_bootstrap(differences: np.ndarray, seed: int) -> tuple[float, float]:
+def bootstrap_interval(samples: tuple, statistic, value: float, seed: int,
+                       batch: int | None = None) -> tuple[float, float]:
+    """The 95 % percentile-bootstrap interval of ``statistic`` (vectorised, as scipy calls
+    it), each of ``samples`` resampled on its own (within its task, where they are tasks);
+    ``value`` itself where a sample without spread makes the interval degenerate (nan)."""
     from scipy import stats
 
+    result = stats.bootstrap(samples, statistic, confidence_level=0.95,
+                             n_resamples=RESAMPLES, method="percentile", vectorized=True,
+                             batch=batch, random_state=seed)
+    low, high = result.confidence_interval
+    return (value, value) if math.isnan(low) else (float(low), float(high))
+
+
+def paired_bootstrap(differences: np.ndarray, seed: int) -> tuple[float, float]:
     if differences.size < 2 or np.all(differences == differences[0]):
         value = float(differences.mean()) if differences.size else math.nan
         return value, value
-    result = stats.bootstrap((differences,), np.mean, confidence_level=0.95,
-                             n_resamples=RESAMPLES, method="percentile", random_state=seed)
-    return float(result.confidence_interval.low), float(result.confidence_interval.high)
+    return bootstrap_interval((differences,), np.mean, float(differences.mean()), seed)
 
 
 def mcnemar_exact(a: Sequence[bool], b: Sequence[bool]) -> tuple[int, int, float]:
@@ -141,18 +151,10 @@ def probability_of_improvement(x, y, axis: int = -1):
 
 
 def poi_interval(x: np.ndarray, y: np.ndarray, seed: int) -> tuple[float, float]:
-    from scipy import stats
-
-    if min(x.size, y.size) < 2:
-        value = float(probability_of_improvement(x, y))
-        return value, value
-    result = stats.bootstrap((x, y), probability_of_improvement, confidence_level=0.95,
-                             n_resamples=RESAMPLES, method="percentile", vectorized=True,
-                             batch=200, random_state=seed)
-    low, high = result.confidence_interval
     value = float(probability_of_improvement(x, y))
-    # a sample without spread gives a degenerate (nan) interval: the value is exact there
-    return (value, value) if math.isnan(low) else (float(low), float(high))
+    if min(x.size, y.size) < 2:
+        return value, value
+    return bootstrap_interval((x, y), probability_of_improvement, value, seed, batch=200)
 
 
 @dataclass
@@ -241,19 +243,13 @@ def iqm(*samples, axis: int = -1):
 
 def aggregate_method(rows: Sequence[Mapping[str, str]], selector: Selector,
                      envs: Sequence[str], seed: int = 0) -> Aggregated | None:
-    from scipy import stats
-
     scores, runs = task_scores(rows, selector, envs)
     if not scores:
         return None
     samples = tuple(scores.values())
     value = float(iqm(*samples))
     if all(s.size >= 2 for s in samples):
-        result = stats.bootstrap(samples, iqm, confidence_level=0.95, n_resamples=RESAMPLES,
-                                 method="percentile", vectorized=True, batch=500,
-                                 random_state=seed)
-        low, high = result.confidence_interval
-        interval = (value, value) if math.isnan(low) else (float(low), float(high))
+        interval = bootstrap_interval(samples, iqm, value, seed, batch=500)
     else:
         interval = (math.nan, math.nan)
     return Aggregated(selector, len(samples), runs, value, interval)
@@ -263,8 +259,6 @@ def mean_poi(rows: Sequence[Mapping[str, str]], a: Selector, b: Selector,
              envs: Sequence[str], seed: int = 0) -> tuple[float, tuple[float, float]] | None:
     """rliable's average probability of improvement over the tasks both methods played,
     with its stratified bootstrap interval."""
-    from scipy import stats
-
     first, _ = task_scores(rows, a, envs)
     second, _ = task_scores(rows, b, envs)
     tasks = sorted(set(first) & set(second))
@@ -280,11 +274,7 @@ def mean_poi(rows: Sequence[Mapping[str, str]], a: Selector, b: Selector,
         return np.mean([probability_of_improvement(samples[2 * i], samples[2 * i + 1], axis)
                         for i in range(len(tasks))], axis=0)
 
-    result = stats.bootstrap(tuple(flat), statistic, confidence_level=0.95,
-                             n_resamples=RESAMPLES, method="percentile", vectorized=True,
-                             batch=200, random_state=seed)
-    low, high = result.confidence_interval
-    return value, ((value, value) if math.isnan(low) else (float(low), float(high)))
+    return value, bootstrap_interval(tuple(flat), statistic, value, seed, batch=200)
 
 
 # -------------------------------------------------------------------------------- output
