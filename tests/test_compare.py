@@ -51,8 +51,9 @@ def test_probability_of_improvement_counts_ties_as_half():
 
 
 def test_iqm_is_the_25_percent_trimmed_mean_of_every_task_pooled():
-    # 1..8 pooled from two tasks: drop 1, 2 and 7, 8 -> mean(3, 4, 5, 6) = 4.5
-    assert iqm(np.array([1.0, 8.0, 3.0, 6.0]), np.array([2.0, 7.0, 4.0, 5.0])) == 4.5
+    # 1..7 and 100 pooled from two tasks: drop 1, 2 and 7, 100 -> mean(3, 4, 5, 6) = 4.5
+    # (the plain mean is 16, a 10 % trim drops nothing)
+    assert iqm(np.array([1.0, 100.0, 3.0, 6.0]), np.array([2.0, 7.0, 4.0, 5.0])) == 4.5
 
 
 def test_units_pair_by_replicate_and_seed_and_errors_are_left_out():
