@@ -10,7 +10,8 @@ An actor that dies (its process killed, its node lost) costs only the episode it
 playing: that episode is played once more by another actor (a new one if none is left), and
 if it is lost again it becomes an error row. An episode of a sequence (a stream the suite
 plays in order) is not retried mid-stream: it and the rest of its sequence become error
-rows, as with local workers, and ``--retry-errors`` plays the sequence again.
+rows, as with local workers, and ``--retry-errors`` plays the sequence again. When every
+actor is gone and no node takes a new one, the episodes still waiting become error rows.
 
 Ray is an optional dependency (``pip install reactvla-bench[ray]``).
 """
@@ -119,9 +120,19 @@ def play_on_ray(plan: Plan, episodes: list[Episode], on_ready: Callable[[], None
         else:
             running[actor.play.remote(episode)] = (actor, episode)
 
+    def give_up(reason: str) -> Iterator[dict[str, Any]]:
+        """Every episode still waiting as an error row: the run ends with nothing unsaid."""
+        while pending:
+            yield crash_row(plan, pending.popleft(), reason)
+
     try:
-        for _ in range(min(plan.config.workers, len(episodes))):
-            actor = start_actor()
+        for index in range(min(plan.config.workers, len(episodes))):
+            try:
+                actor = start_actor()
+            except SetupError:
+                if index == 0:  # nothing runs at all: a setup error, as with local workers
+                    raise
+                break  # fewer actors than asked for: those that started play everything
             if not announced:
                 on_ready()
                 announced = True
@@ -145,7 +156,10 @@ def play_on_ray(plan: Plan, episodes: list[Episode], on_ready: Callable[[], None
                     yield crash_row(plan, episode, reason + " (twice)")
                 # the surviving actors take what is left; a new one only if none survives
                 if pending and not actors:
-                    dispatch(start_actor())
+                    try:
+                        dispatch(start_actor())
+                    except SetupError as problem:  # no node can take an actor any more
+                        yield from give_up(f"{reason}, and no new actor started: {problem}")
                 continue
             except Exception as error:  # noqa: BLE001 - a harness fault: this episode only
                 row = crash_row(plan, episode, f"the Ray actor failed: "

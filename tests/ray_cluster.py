@@ -3,7 +3,10 @@ cluster of two nodes on 127.0.0.1, ``run --backend ray`` on it, and optionally t
 node killed mid-run. Exits 3 if any node or the GCS listens on another address than
 loopback (the test then fails), and prints the run's report as JSON on its last line.
 
-    python tests/ray_cluster.py OUT.csv EPISODES [--kill-after N]
+    python tests/ray_cluster.py OUT.csv EPISODES [--kill-after N] [--lose-all]
+
+With ``--lose-all`` the head node has no CPU for actors, so once the second node is killed
+no node can take an actor again (each start is waited for ``--actor-start-s``).
 """
 
 from __future__ import annotations
@@ -36,9 +39,17 @@ def main() -> int:
     parser.add_argument("--kill-after", type=int, default=None,
                         help="remove the second node once this many rows are written")
     parser.add_argument("--nodes", type=int, default=2)
+    parser.add_argument("--lose-all", action="store_true",
+                        help="no actor on the head node: killing the second loses them all")
+    parser.add_argument("--actor-start-s", type=float, default=None)
     args = parser.parse_args()
+    if args.actor_start_s is not None:
+        from reactvla_bench import ray_backend
+
+        ray_backend.ACTOR_START_S = args.actor_start_s
     cluster = Cluster(initialize_head=True, connect=False, head_node_args={
-        "num_cpus": 1, "node_ip_address": "127.0.0.1", "include_dashboard": False})
+        "num_cpus": 0 if args.lose_all else 1, "node_ip_address": "127.0.0.1",
+        "include_dashboard": False})
     others = [cluster.add_node(num_cpus=1, node_ip_address="127.0.0.1")
               for _ in range(args.nodes - 1)]
     cluster.wait_for_nodes()
@@ -65,12 +76,13 @@ def main() -> int:
     report = evaluate(RunConfig(policy="scripted", env_id="RoboIMI-Transfer-v1",
                                 episodes=args.episodes, seed=100, max_steps=120,
                                 env_kwargs={"obs_mode": "state"}, out=args.out,
-                                workers=args.nodes, backend="ray",
+                                workers=args.nodes - args.lose_all, backend="ray",
                                 ray_address=cluster.address))
     elapsed = time.perf_counter() - began
     ray.shutdown()
     cluster.shutdown()
     print(json.dumps({"played": report.played, "rows": len(report.rows), "seconds": elapsed,
+                      "errors": len(report.errors), "missing": report.missing,
                       "killed_at_rows": killed[0] if killed else None,
                       "addresses": addresses}))
     return 0

@@ -70,3 +70,23 @@ def test_a_node_killed_mid_run_loses_nothing(tmp_path):
     for seed, row in local.items():
         assert rows[seed]["error"] == ""
         assert rows[seed]["cumulative_reward"] == row["cumulative_reward"]
+
+
+def test_every_actor_lost_ends_each_waiting_episode_as_an_error_row(tmp_path):
+    """The only node that can hold actors goes after two rows, and no node can take a new
+    one: the lost episode and every one still waiting are written as error rows, and the
+    finished rows stay as they were."""
+    out = tmp_path / "ray.csv"
+    report = in_own_namespace(str(out), "6", "--kill-after", "2", "--lose-all",
+                              "--actor-start-s", "45")
+    assert report["missing"] == 0 and report["rows"] == 6
+    rows = read_rows(out)
+    assert len(rows) == 6
+    finished = [row for row in rows if not row["error"]]
+    failed = [row for row in rows if row["error"]]
+    assert len(finished) >= 2 and failed and report["errors"] == len(failed)
+    assert all("no new actor started" in row["error"] or "lost" in row["error"]
+               for row in failed)
+    local = local_rows(tmp_path, 6)
+    for row in finished:
+        assert row["cumulative_reward"] == local[row["seed"]]["cumulative_reward"]

@@ -15,9 +15,13 @@
 # leaderboards/curves/. Run from the repository root; checkpoints go to ck/v1/<task>/.
 set -euo pipefail
 seeds=${SEEDS:-0 1 2}
-every=${EVERY:-500}
-declare -A steps=([reactvla]=${STEPS_REACTVLA:-3000} [diffusion]=${STEPS_DIFFUSION:-3000}
-                  [act]=${STEPS_ACT:-5000})
+every=${EVERY:-1000}
+# The budgets (about 7 CPU-hours for the 18 trainings on one core each): ACT's reference
+# trains 10k steps (act imitate_episodes.py: 2000 epochs of 40 training demos at batch 8);
+# ReactVLA and Diffusion Policy stop at 8000, where the 8 CPU-hour budget of the issue ends.
+# A first pass at 3000 steps each (leaderboards/sizing_3000/) left every curve still rising.
+declare -A steps=([reactvla]=${STEPS_REACTVLA:-8000} [diffusion]=${STEPS_DIFFUSION:-8000}
+                  [act]=${STEPS_ACT:-10000})
 declare -A rule=([reactvla]=rollouts [diffusion]=rollouts [act]=val_loss)
 state=(--env-kwargs obs_mode=state --max-steps 400)
 mkdir -p leaderboards/curves
