@@ -14,7 +14,8 @@ for task in ${TASKS:-PegSocket Transfer}; do
   env=RoboIMI-$task-v1
   [ -f "demos/v1/$task-heldout.hdf5" ] || reactvla-bench collect --env "$env" --episodes 10 \
     --seed 5000 --max-steps 400 --image-size 96 --out "demos/v1/$task-heldout.hdf5"
-  final=ck/v1/$task/diffusion-state-s0/snapshots/step_003000
+  # the last snapshot (its training's lowest validation loss: the loss falls to the end)
+  final=$(ls -d ck/v1/"$task"/diffusion-state-s0/snapshots/step_* | sort | tail -n 1)
   python benchmarks/offline_action_error.py --data "demos/v1/$task-heldout.hdf5" \
     --train-data "demos/v1/$task.hdf5" \
     --model "reactvla=$(selected "$task" reactvla)" --model "act=$(selected "$task" act)" \

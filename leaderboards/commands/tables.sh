@@ -31,7 +31,7 @@ done
 board roboimi_v1_reference.csv --table runs --format md --out roboimi_v1_reference_runs.md
 board roboimi_v1_reference.csv --table terms --format md --out roboimi_v1_reference_terms.md
 # the reactivity benchmark: score against simulated latency per executor
-for name in reactivity_scripted libero_reactivity reactivity_learned reactivity_lowdim; do
+for name in reactivity_scripted libero_reactivity reactivity_learned; do
   [ -f $name.csv ] || continue
   board $name.csv --table reactivity --format md --out $name.md --plot $name.png
   board $name.csv --table reactivity --format html --out $name.html
@@ -39,8 +39,10 @@ done
 # the reproduction (reproduction_lowdim.sh, reproduction_image.sh): per method and task the
 # reward, success and latency with 95% intervals, each method's training seeds pooled; one
 # row per checkpoint; and the paired statistics of ReactVLA against each baseline
-lowdim="reproduction_lowdim_PegSocket.csv reproduction_lowdim_Transfer.csv"
-if [ -f reproduction_lowdim_Transfer.csv ]; then
+lowdim_tables() (  # the tables of one pass of reproduction_lowdim.sh, in its folder
+  cd "$1"
+  lowdim="reproduction_lowdim_PegSocket.csv reproduction_lowdim_Transfer.csv"
+  [ -f reproduction_lowdim_Transfer.csv ] || exit 0
   board $lowdim --pool-seeds --table roboimi-v1 --format md --intervals \
     --out reproduction_lowdim.md
   board $lowdim --table runs --format md --intervals --out reproduction_lowdim_runs.md
@@ -49,7 +51,14 @@ if [ -f reproduction_lowdim_Transfer.csv ]; then
     reactvla-bench compare $lowdim --a 'reactvla@*reactvla-state-s*' --b "$b@*$b-state-s*" \
       --a-kwargs --b-kwargs --out "reproduction_lowdim_reactvla_vs_$b.md" >/dev/null
   done
-fi
+  if [ -f reactivity_lowdim.csv ]; then
+    board reactivity_lowdim.csv --table reactivity --format md --out reactivity_lowdim.md \
+      --plot reactivity_lowdim.png
+    board reactivity_lowdim.csv --table reactivity --format html --out reactivity_lowdim.html
+  fi
+)
+lowdim_tables .
+lowdim_tables sizing_3000  # the first pass, 3000 steps a training
 if [ -f reproduction_image.csv ]; then
   board reproduction_image.csv --table roboimi-v1 --format md --intervals \
     --out reproduction_image.md
