@@ -9,8 +9,10 @@ without batching, and the rewards of a batched run against an unbatched one.
    forward pass per request, as before batching) and batched (``--max-batch N``), in
    interleaved rounds. Reported: observations/s over all clients, per-call latency (median
    and p95, end to end), and the mean batch of the forward passes.
-2. Rewards. The same episodes played by ``--workers 1`` in-process and by ``--workers N
-   --shared-policy`` (one policy, batched): cumulative reward and success per seed.
+2. Rewards. The same episodes played by ``--workers N --shared-policy`` (one policy, its
+   passes batched and padded to N rows) and by one worker in-process with the same padding
+   (``--policy-kwargs batch_rows=N``), which must agree episode for episode; and against one
+   worker without padding, which agrees to rounding only.
 
 Without ``--checkpoint`` the policy is a randomly initialised small ReactVLA (fine for
 throughput; its rewards say nothing).
@@ -154,21 +156,31 @@ def main() -> None:
     common = dict(policy="reactvla", checkpoint=checkpoint, env_id=args.env,
                   episodes=args.episodes, seed=1000, max_steps=args.max_steps)
     folder = Path(tempfile.mkdtemp(prefix="batched-rewards-"))
-    alone = {row["seed"]: row for row in evaluate(RunConfig(
-        out=str(folder / "alone.csv"), **common)).rows}
+
+    def rewards(name: str, **settings) -> dict:
+        report = evaluate(RunConfig(out=str(folder / f"{name}.csv"), **{**common, **settings}))
+        return {row["seed"]: row for row in report.rows}
+
+    def outcome(row: dict) -> tuple:
+        return row["cumulative_reward"], row["success"], row["steps"]
+
+    plain = rewards("alone")
     for clients in args.clients:
         if clients == 1:
             continue
-        rows = evaluate(RunConfig(out=str(folder / f"shared{clients}.csv"), workers=clients,
-                                  shared_policy=True, batch_wait_ms=args.wait_ms,
-                                  **common)).rows
-        same = sum(row["cumulative_reward"] == alone[row["seed"]]["cumulative_reward"]
-                   and row["success"] == alone[row["seed"]]["success"] for row in rows)
-        batch = statistics.mean(float(row["server_batch_mean"]) for row in rows)
-        print(f"rewards, {clients} workers sharing one batched policy against 1 in-process: "
-              f"{same} of {len(rows)} episodes the same reward and success (mean batch "
-              f"{batch:.2f}); rewards {[round(float(r['cumulative_reward']), 1) for r in rows]}"
-              f" against {[round(float(alone[r['seed']]['cumulative_reward']), 1) for r in rows]}")
+        # the served policy pads every pass to `clients` rows: one client alone with the
+        # same padding is the unbatched run it must equal bit for bit
+        alone = rewards(f"alone{clients}", policy_kwargs={"batch_rows": clients})
+        shared = rewards(f"shared{clients}", workers=clients, shared_policy=True,
+                         batch_wait_ms=args.wait_ms)
+        same = sum(outcome(row) == outcome(alone[seed]) for seed, row in shared.items())
+        unpadded = sum(outcome(row) == outcome(plain[seed]) for seed, row in shared.items())
+        batch = statistics.mean(float(row["server_batch_mean"]) for row in shared.values())
+        print(f"rewards, {clients} workers sharing one batched policy (mean batch {batch:.2f}):"
+              f" {same} of {len(shared)} episodes the same reward, success and steps as one "
+              f"in-process with batch_rows={clients}; {unpadded} of {len(shared)} as one "
+              f"in-process without padding. Rewards "
+              f"{[round(float(shared[k]['cumulative_reward']), 1) for k in sorted(shared)]}")
 
 
 if __name__ == "__main__":

@@ -560,14 +560,15 @@ def cmd_serve(args: argparse.Namespace) -> int:
     try:
         server = PolicyServer(build, args.policy, host=args.host, port=args.port, token=token,
                               max_clients=args.max_clients, max_frame_bytes=limit,
-                              max_batch=args.max_batch, max_wait_ms=args.max_wait_ms)
+                              max_batch=args.max_batch, max_wait_ms=args.max_wait_ms,
+                              ragged=args.ragged)
     except SetupError as error:
         raise UsageError(str(error)) from None
     except OSError as error:
         raise UsageError(f"cannot listen on {args.host}:{args.port}: "
                          f"{error.strerror or error}") from None
     batching = (f"; batches of up to {args.max_batch}, waiting up to {args.max_wait_ms:g} ms"
-                if args.max_batch > 1 else "")
+                f"{', ragged' if args.ragged else ''}" if args.max_batch > 1 else "")
     print(f"serving {args.policy} on {server.url} (max {args.max_clients} client(s)"
           f"{batching}; Ctrl-C stops)", flush=True)
     previous = signal.signal(signal.SIGTERM, _interrupt)
@@ -855,6 +856,10 @@ def build_parser() -> argparse.ArgumentParser:
     server.add_argument("--max-wait-ms", type=float, default=10.0,
                         help="with --max-batch: how long the oldest request waits for the "
                              "batch to fill (it goes sooner once every client has asked)")
+    server.add_argument("--ragged", action="store_true",
+                        help="with --max-batch: pass only the requests gathered, not padded to "
+                             "--max-batch rows (less work with few clients; a reply then "
+                             "equals the request alone to rounding, not bit for bit)")
     server.add_argument("--max-frame-mb", type=float, default=None,
                         help="largest frame answered (default 32 MiB)")
     server.set_defaults(func=cmd_serve)

@@ -191,6 +191,42 @@ def test_a_batch_gives_each_session_its_own_chunks(policy, kwargs, checkpoints, 
     assert np.abs(alone[0][0] - alone[1][0]).max() > 1e-4  # the episodes differ
 
 
+@pytest.mark.parametrize(("policy", "kwargs"), CASES)
+def test_with_fixed_batch_rows_a_batch_equals_each_session_alone_bit_for_bit(
+        policy, kwargs, checkpoints, make_env):
+    """With ``batch_rows`` every pass has the same shape, so the rounding of a row cannot
+    depend on its neighbours: three episodes batched (in two orders) give exactly the chunks
+    each gives alone, padded; and padding itself changes a lone chunk by rounding only."""
+    base = make_policy(policy, checkpoint=str(checkpoints[policy]), batch_rows=4, **kwargs)
+    env = make_env(ENV, image_size=32)
+    starts = episodes(3, env)
+    alone = solo_chunks(base, starts)
+    for order in ([0, 1, 2], [2, 0, 1]):
+        sessions = {i: base.fork() for i in order}
+        for i in order:
+            sessions[i].reset(starts[i][0])
+        together: dict[int, list] = {i: [] for i in order}
+        for _ in range(2):
+            for i in order:
+                if traits_of(sessions[i]).observe is not None:
+                    sessions[i].observe(starts[i][1])
+            chunks = base.infer_batch([(sessions[i], starts[i][1]) for i in order])
+            for i, chunk in zip(order, chunks, strict=True):
+                together[i].append(chunk)
+        for i in order:
+            for a, b in zip(together[i], alone[i], strict=True):
+                np.testing.assert_array_equal(a, b)
+    unpadded = solo_chunks(make_policy(policy, checkpoint=str(checkpoints[policy]), **kwargs),
+                           starts)
+    for a, b in zip(unpadded, alone, strict=True):
+        np.testing.assert_allclose(a[0], b[0], atol=ATOL)
+
+
+def test_batch_rows_must_not_be_negative(checkpoints):
+    with pytest.raises(ValueError, match="batch_rows"):
+        make_policy("reactvla", checkpoint=str(checkpoints["reactvla"]), batch_rows=-1)
+
+
 @pytest.mark.parametrize("policy", ["reactvla", "diffusion"])
 def test_a_failed_batch_leaves_every_session_as_it_was(policy, checkpoints, make_env):
     """Two batches fail: one in the model (after the noise is drawn), one on a malformed
@@ -255,17 +291,21 @@ def test_infer_batch_refuses_sessions_of_another_model(checkpoints):
 
 # ----------------------------------------------------------------- serve --max-batch, end to end
 
-def test_served_clients_are_batched_and_answered_as_alone(checkpoints, make_env):
-    """Three clients of a batching server, all asking at once: one forward pass of three,
-    each reply its own episode's chunk as the policy alone in-process gives it."""
+@pytest.mark.parametrize("ragged", [False, True])
+def test_served_clients_are_batched_and_answered_as_alone(ragged, checkpoints, make_env):
+    """Three clients of a batching server (``--max-batch 4``), all asking at once: one
+    forward pass of three, each reply its own episode's chunk as the policy alone in-process
+    gives it: bit for bit with the server's padding to 4 rows (the policy alone with
+    ``batch_rows=4``), to rounding when ragged (the policy alone as it is)."""
     from reactvla_bench.policies.remote.policy import RemotePolicy
 
     checkpoint = str(checkpoints["reactvla"])
     env = make_env(ENV, image_size=32)
     starts = episodes(3, env)
-    alone = solo_chunks(make_policy("reactvla", checkpoint=checkpoint), starts, calls=1)
+    alone = solo_chunks(make_policy("reactvla", checkpoint=checkpoint,
+                                    batch_rows=0 if ragged else 4), starts, calls=1)
     with served(lambda: make_policy("reactvla", checkpoint=checkpoint), "reactvla",
-                max_clients=3, max_batch=3, max_wait_ms=30_000) as server:
+                max_clients=3, max_batch=4, max_wait_ms=30_000, ragged=ragged) as server:
         clients = [RemotePolicy(url=server.url) for _ in starts]
         for client, (task, _) in zip(clients, starts, strict=True):
             client.reset(task)
@@ -286,7 +326,10 @@ def test_served_clients_are_batched_and_answered_as_alone(checkpoints, make_env)
             client.close()
     assert sizes == [3, 3, 3]
     for reply, mine in zip(replies, alone, strict=True):
-        np.testing.assert_allclose(reply, mine[0], atol=ATOL)
+        if ragged:
+            np.testing.assert_allclose(reply, mine[0], atol=ATOL)
+        else:
+            np.testing.assert_array_equal(reply, mine[0])
 
 
 def test_a_run_against_a_batching_server_records_batches_and_equals_in_process(tmp_path):

@@ -10,7 +10,11 @@ With ``max_batch`` above 1 (``serve --max-batch B --max-wait-ms W``) the ``infer
 of all clients go to one ``Batcher`` (batching.py), which runs them ``B`` at a time in one
 forward pass of the policy's ``infer_batch``; each client then holds a ``fork`` of one
 loaded policy (its own episode state, the same weights), or a copy where the policy has no
-``fork``. Replies carry the batch's size and the request's wait in the queue.
+``fork``. A learned policy's passes are padded to ``B`` rows (its ``batch_rows``), so a reply
+is bit for bit the same whichever requests shared its batch, and the same as the policy's
+own with ``--policy-kwargs batch_rows=B``; ``ragged`` passes only the gathered requests
+(less work with few clients, results equal to rounding). Replies carry the batch's size and
+the request's wait in the queue.
 
 Each connection is served on its own thread by websockets' threading server, whose I/O
 thread answers keep-alive pings while a policy computes, so a slow model never gets its
@@ -164,7 +168,7 @@ class PolicyServer:
                  max_frame_bytes: int = DEFAULT_MAX_FRAME_BYTES,
                  log: Callable[[str], None] | None = None,
                  ping_interval_s: float = 20.0, ping_timeout_s: float = 20.0,
-                 max_batch: int = 1, max_wait_ms: float = 10.0):
+                 max_batch: int = 1, max_wait_ms: float = 10.0, ragged: bool = False):
         if max_clients < 1:
             raise ValueError(f"max_clients must be at least 1, got {max_clients}")
         if max_batch < 1:
@@ -187,6 +191,10 @@ class PolicyServer:
             traits = traits_of(first)
             if traits.fork is not None:  # sessions on the one loaded model
                 self.factory = traits.fork
+            # every pass of max_batch rows, however many requests it holds, so that a reply
+            # is the same whoever shared its batch (CheckpointPolicy.batch_rows)
+            if not ragged and hasattr(first, "batch_rows"):
+                first.batch_rows = max(first.batch_rows, max_batch)
             self.batcher = Batcher(traits.infer_batch, max_batch, max_wait_ms / 1000.0,
                                    clients=lambda: self._connected)
         self._ungreeted = threading.BoundedSemaphore(MAX_UNGREETED)

@@ -3,7 +3,8 @@
 The run's own process builds the policy behind a batching ``PolicyServer`` on loopback (a
 port the OS picks, a token made for this run), on ``--device``; the W env workers play with
 ``remote`` clients of it, so their ``infer`` requests share forward passes (``--max-batch``
-W). Rows are those of the policy itself (its name, checkpoint and settings), so such a run
+W; a learned policy's passes padded to W rows, so the rows do not depend on which requests
+met). Rows are those of the policy itself (its name, checkpoint and settings), so such a run
 resumes, and is resumed by, a run of the policy in-process, and adds the serving columns.
 """
 

@@ -43,8 +43,8 @@ class ACTPolicy(CheckpointPolicy):
 
     def __init__(self, checkpoint: str | None = None, device: str = "cpu",
                  temporal_ensemble_coeff: float | None = None,
-                 n_action_steps: int | None = None, seed: int = 0):
-        super().__init__(checkpoint, device, seed)
+                 n_action_steps: int | None = None, seed: int = 0, batch_rows: int = 0):
+        super().__init__(checkpoint, device, seed, batch_rows)
         coefficient = temporal_ensemble_coeff if temporal_ensemble_coeff is not None \
             else self.config.temporal_ensemble_coeff
         if coefficient is not None and coefficient < 0:

@@ -29,7 +29,8 @@ class CheckpointPolicy:
     name = ""
     loader: Callable[[str, torch.device], tuple[torch.nn.Module, dict]]
 
-    def __init__(self, checkpoint: str | None = None, device: str = "cpu", seed: int = 0):
+    def __init__(self, checkpoint: str | None = None, device: str = "cpu", seed: int = 0,
+                 batch_rows: int = 0):
         if checkpoint is None:
             raise ValueError(f"policy {self.name!r} needs --checkpoint DIR (a folder written by "
                              f"reactvla-bench train --policy {self.name})")
@@ -39,6 +40,12 @@ class CheckpointPolicy:
         self.model, self.meta = type(self).loader(checkpoint, self.device)
         self.config = self.model.config
         self.seed = seed
+        if batch_rows < 0:
+            raise ValueError(f"batch_rows must not be negative, got {batch_rows}")
+        # With batch_rows B, every forward pass has B rows, the requests' and copies of the
+        # first: a row's result then depends on nothing but its own request, while BLAS
+        # rounds a batch of one differently from a batch of many (serve --max-batch B).
+        self.batch_rows = batch_rows
         self.generator = torch.Generator(device=self.device).manual_seed(seed)
         self.instruction = ""
         self.n_obs = getattr(self.config, "n_obs", 1)
@@ -84,7 +91,10 @@ class CheckpointPolicy:
                  for session in sessions] if len(sessions) > 1 else []
         try:
             batch = collate([session.batch(obs) for session, obs in requests])
-            output = self.generate(batch, [session.generator for session in sessions])
+            generators = [session.generator for session in sessions]
+            if self.batch_rows > len(sessions):
+                batch, generators = pad_rows(batch, generators, self.batch_rows, self.device)
+            output = self.generate(batch, generators)
         except Exception:
             for session, (observed, history, noise) in zip(sessions, saved, strict=False):
                 session._observed = observed
@@ -188,6 +198,27 @@ class CheckpointPolicy:
             else:
                 batch[key] = torch.stack([s[key] for s in steps], 1)
         return batch
+
+
+def pad_rows(batch: dict, generators: list, rows: int, device: torch.device,
+             ) -> tuple[dict, list]:
+    """``batch`` filled up to ``rows`` rows with copies of its first, each copy drawing its
+    noise from a generator of its own (the sessions' generators are not touched)."""
+    extra = rows - len(generators)
+    out: dict[str, Any] = {}
+    for key, value in batch.items():
+        if key == "instruction":
+            out[key] = list(value) + [value[0]] * extra
+        elif key == "images":
+            out[key] = {camera: _fill(frames, extra) for camera, frames in value.items()}
+        else:
+            out[key] = _fill(value, extra)
+    spare = [torch.Generator(device=device).manual_seed(0) for _ in range(extra)]
+    return out, list(generators) + spare
+
+
+def _fill(tensor: torch.Tensor, extra: int) -> torch.Tensor:
+    return torch.cat([tensor, tensor[:1].expand(extra, *tensor.shape[1:])])
 
 
 def collate(batches: Sequence[dict]) -> dict:

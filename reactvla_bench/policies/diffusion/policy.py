@@ -18,8 +18,8 @@ class DiffusionPolicy(CheckpointPolicy):
 
     def __init__(self, checkpoint: str | None = None, device: str = "cpu",
                  sampler: str | None = None, inference_steps: int | None = None,
-                 seed: int = 0):
-        super().__init__(checkpoint, device, seed)
+                 seed: int = 0, batch_rows: int = 0):
+        super().__init__(checkpoint, device, seed, batch_rows)
         self.sampler = sampler or self.config.sampler
         if self.sampler not in SAMPLERS:
             raise ValueError(f"sampler must be one of {SAMPLERS}, got {self.sampler!r}")

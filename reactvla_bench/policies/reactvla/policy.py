@@ -18,8 +18,8 @@ class ReactVLAPolicy(CheckpointPolicy):
     loader = staticmethod(load_checkpoint)
 
     def __init__(self, checkpoint: str | None = None, device: str = "cpu",
-                 inference_steps: int | None = None, seed: int = 0):
-        super().__init__(checkpoint, device, seed)
+                 inference_steps: int | None = None, seed: int = 0, batch_rows: int = 0):
+        super().__init__(checkpoint, device, seed, batch_rows)
         self.inference_steps = inference_steps or self.config.inference_steps
         if self.inference_steps < 1:
             raise ValueError(f"inference_steps must be at least 1, got {self.inference_steps}")
