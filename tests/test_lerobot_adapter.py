@@ -137,3 +137,70 @@ def test_a_checkpoint_whose_cameras_the_env_lacks_is_refused(python, checkpoints
             evaluate(config)
     finally:
         stop(process)
+
+
+@pytest.mark.parametrize("kind", ["act", "diffusion", "smolvla"])
+def test_a_batching_lerobot_server_answers_each_client_as_alone(python, checkpoints, kind):
+    """Three clients of ``serve --max-batch 3`` (one loaded model, forked sessions, one
+    predict_action_chunk a pass) against the same episodes asked one at a time of a server
+    whose policy pads alone to 3 rows (``batch_rows=3``): the same chunks bit for bit, two
+    calls each (Diffusion's history included), and the episodes differ from each other."""
+    import threading
+
+    extra = [f"vlm_dir={checkpoints / 'smolvla' / 'tiny_vlm'}"] if kind == "smolvla" else []
+    env = gym.make(ROBOIMI, obs_mode="pixels", image_size=64)
+    starts = []
+    for seed in range(3):
+        obs, _ = env.reset(seed=seed)
+        starts.append((TaskSpec(ROBOIMI, env.unwrapped.instruction, env.observation_space,
+                                env.action_space, 50.0, seed=seed),
+                       {"state": obs["state"].copy(),
+                        "images": {"top": obs["images"]["top"].copy()}}))
+    env.close()
+
+    def play(client, task, obs):
+        client.reset(task)
+        chunks = []
+        for _ in range(2):
+            if kind == "diffusion":
+                client.observe(obs)
+            chunks.append(client.infer(obs))
+        return chunks
+
+    process, url = served(python, checkpoints / kind, "batch_rows=3", *extra)
+    try:
+        alone = []
+        for task, obs in starts:
+            client = make_policy("remote", url=url)
+            alone.append(play(client, task, obs))
+            client.close()
+    finally:
+        stop(process)
+    process, url = serve_in_subprocess(
+        "--policy", "lerobot", "--checkpoint", str(checkpoints / kind), "--max-clients", "3",
+        "--max-batch", "3", "--max-wait-ms", "30000",
+        *(["--policy-kwargs", *extra] if extra else []), python=python, env=SERVER_ENV)
+    try:
+        clients = [make_policy("remote", url=url) for _ in starts]
+        together: list = [None] * 3
+        barrier = threading.Barrier(3)
+
+        def ask(i):
+            barrier.wait()
+            together[i] = play(clients[i], *starts[i])
+
+        threads = [threading.Thread(target=ask, args=(i,)) for i in range(3)]
+        for thread in threads:
+            thread.start()
+        for thread in threads:
+            thread.join(timeout=300)
+        sizes = [client.last_batch_size for client in clients]
+        for client in clients:
+            client.close()
+    finally:
+        stop(process)
+    assert max(sizes) > 1  # the last calls went in one pass
+    for mine, theirs in zip(together, alone, strict=True):
+        for a, b in zip(mine, theirs, strict=True):
+            np.testing.assert_array_equal(a, b)
+    assert np.abs(alone[0][0] - alone[1][0]).max() > 1e-6  # the episodes differ

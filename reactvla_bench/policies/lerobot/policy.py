@@ -13,14 +13,24 @@ already rotated 180 degrees, as LeRobot's LIBERO processor rotates them
 
 Each ``infer`` returns the first ``n_action_steps`` actions of the predicted chunk, the
 part LeRobot itself executes before predicting again. Tested with LeRobot 0.4.4.
+
+Batched inference (``serve --max-batch``): ``fork`` makes another session on the loaded
+model (its own instruction, observation queues and noise generator) and ``infer_batch``
+answers many sessions in one ``predict_action_chunk``. The noise of the sampling policies
+(Diffusion's initial sample and the noise of its DDPM steps, SmolVLA's flow) is drawn per
+session from a generator seeded per episode and passed in (``predict_action_chunk(batch,
+noise=...)``, the scheduler's ``generator``), so a session's chunks depend on its own
+episode, not on LeRobot's global random state or its neighbours.
 """
 
 from __future__ import annotations
 
 import contextlib
+import copy
 import io
 import json
 import os
+from collections.abc import Sequence
 from pathlib import Path
 from typing import Any
 
@@ -69,7 +79,8 @@ def foreign_processor_steps(folder: str | Path) -> list[str]:
 class LeRobotPolicy:
     def __init__(self, checkpoint: str | None = None, cameras: str | dict | None = None,
                  device: str = "cpu", vlm_dir: str | None = None,
-                 n_action_steps: int | None = None, trust_checkpoint: bool = False):
+                 n_action_steps: int | None = None, trust_checkpoint: bool = False,
+                 seed: int = 0, batch_rows: int = 0):
         if checkpoint is None or not Path(checkpoint, "config.json").is_file():
             raise ValueError("the lerobot policy needs --checkpoint FOLDER holding a LeRobot "
                              "config.json (what save_pretrained writes)")
@@ -122,6 +133,48 @@ class LeRobotPolicy:
         # them the same way, from every observation (observe), so its n_obs_steps history
         # is one of consecutive control steps.
         self.observes = self.kind == "diffusion"
+        self.queues: dict = {}  # this session's observation queues (diffusion)
+        self.seed, self.batch_rows = seed, batch_rows  # batch_rows: CheckpointPolicy's
+        self.generator = torch.Generator(device=device).manual_seed(seed)
+        self.device = device
+
+    def noise_shape(self) -> tuple[int, ...] | None:
+        """One row of the noise the policy samples from (None: it samples none), as
+        LeRobot draws it: SmolVLA (chunk_size, max_action_dim), Diffusion (horizon, action
+        dim)."""
+        if self.kind == "smolvla":
+            return (self.config.chunk_size, self.config.max_action_dim)
+        if self.kind == "diffusion":
+            return (self.config.horizon, self.action_dim)
+        return None
+
+    @contextlib.contextmanager
+    def _seeded_steps(self, generators: list):
+        """Diffusion's DDPM steps add noise of their own (diffusers' ``scheduler.step(...,
+        generator=...)``, LeRobot passes none: the global random state): for the block, each
+        step draws row i from generator i (diffusers' ``randn_tensor`` takes one a row)."""
+        scheduler = getattr(getattr(self.policy, "diffusion", None), "noise_scheduler", None)
+        if scheduler is None:
+            yield
+            return
+        step = scheduler.step
+
+        def seeded(*args, **kwargs):
+            kwargs["generator"] = generators
+            return step(*args, **kwargs)
+
+        scheduler.step = seeded
+        try:
+            yield
+        finally:
+            del scheduler.step  # the scheduler's own method again
+
+    def fork(self) -> LeRobotPolicy:
+        """Another session on the same loaded model, with an episode state of its own."""
+        twin = copy.copy(self)
+        twin.generator = self._torch.Generator(device=self.device).manual_seed(self.seed)
+        twin.queues, twin._task = {}, ""
+        return twin
 
     def _camera_map(self, given: dict[str, str]) -> dict[str, str]:
         """Checkpoint image key -> our camera name, checked against the checkpoint."""
@@ -154,8 +207,10 @@ class LeRobotPolicy:
     # ------------------------------------------------------------------------ the protocol
 
     def reset(self, task: TaskSpec) -> None:
-        self.policy.reset()  # its action and observation queues
+        self.policy.reset()  # fresh queues on the module, which this session takes as its own
+        self.queues = self.policy._queues if self.kind == "diffusion" else {}
         self._task = task.instruction
+        self.generator.manual_seed(self.seed * 1_000_003 + (task.seed or 0))
 
     def _batch(self, obs: dict) -> dict[str, Any]:
         torch = self._torch
@@ -177,16 +232,50 @@ class LeRobotPolicy:
                      if key.startswith("observation.")}
             batch["observation.images"] = torch.stack([batch[key] for key in self.image_keys],
                                                       dim=-4)
-            self.policy._queues = populate_queues(self.policy._queues, batch)
+            self.queues = populate_queues(self.queues, batch)
 
     def infer(self, obs: dict) -> np.ndarray:
+        return self.infer_batch([(self, obs)])[0]
+
+    def infer_batch(self, requests: Sequence[tuple[LeRobotPolicy, dict]]) -> list[np.ndarray]:
+        """One ``predict_action_chunk`` for (session, observation) pairs of sessions forked
+        from this policy; row i's noise from session i's generator."""
+        from collections import deque
+
         torch = self._torch
+        sessions = [session for session, _ in requests]
+        if any(session.policy is not self.policy for session in sessions):
+            raise ValueError("infer_batch needs sessions forked from this policy")
+        rows = max(self.batch_rows, len(sessions))
+        fill = [0] * (rows - len(sessions))  # padding rows: copies of the first request
         with torch.inference_mode():
-            # Diffusion reads the queues observe() filled (only the batch's keys are used);
-            # the others read this batch.
-            batch = ({key: None for key in self.policy._queues if key.startswith("observation.")}
-                     if self.kind == "diffusion" else self._batch(obs))
-            chunk = self.policy.predict_action_chunk(batch)
+            if self.kind == "diffusion":  # it reads its queues: the sessions' own, stacked
+                keys = [key for key in sessions[0].queues if key.startswith("observation.")]
+                order = sessions + [sessions[i] for i in fill]
+                self.policy._queues = {**self.policy._queues, **{key: deque(
+                    torch.cat([session.queues[key][step] for session in order])
+                    for step in range(len(sessions[0].queues[key]))) for key in keys}}
+                batch: dict[str, Any] = {key: None for key in keys}
+            else:
+                parts = [session._batch(obs) for session, obs in requests]
+                parts += [parts[i] for i in fill]
+                batch = {key: (torch.cat([part[key] for part in parts])
+                               if isinstance(parts[0][key], torch.Tensor)
+                               else [item for part in parts for item in part[key]]
+                               if isinstance(parts[0][key], list) else parts[0][key])
+                         for key in parts[0]}
+            generators = [session.generator for session in sessions] + [
+                torch.Generator(device=self.device).manual_seed(0) for _ in fill]
+            shape = self.noise_shape()
+            kwargs = {}
+            if shape is not None:
+                kwargs["noise"] = torch.cat([torch.randn((1, *shape), generator=generator,
+                                                         device=self.device)
+                                             for generator in generators])
+            with self._seeded_steps(generators):
+                chunk = self.policy.predict_action_chunk(batch, **kwargs)
             actions = self.postprocess(chunk)
-        actions = actions[0] if actions.ndim == 3 else actions
-        return actions[: self.n_action_steps].cpu().numpy().astype(np.float32)
+        if actions.ndim == 2:  # (T, A): a batch of one without its batch dimension
+            actions = actions[None]
+        return [actions[i, : self.n_action_steps].cpu().numpy().astype(np.float32)
+                for i in range(len(sessions))]
