@@ -198,7 +198,9 @@ def test_generate_samples_the_flow_map_and_unnormalises(flow):
     low = torch.tensor([-2.0, 0.5, 10.0], dtype=torch.float64)
     high = torch.tensor([2.0, 1.5, 14.0], dtype=torch.float64)
     model.normalizer.set_stats("action", low, high)
-    model.velocity = lambda condition: (lambda z, r, t: flow.u(z, r, t))
+    # the network itself replaced: generate's every path to it (the grid's time tokens
+    # included) ends in the exact u of the times it is given
+    model.transformer.forward = lambda z, r, t, condition, time_tokens=None: flow.u(z, r, t)
     noise = torch.randn(2, model.config.horizon, 3, dtype=torch.float64,
                         generator=torch.Generator().manual_seed(2))
     for steps in (1, 2):

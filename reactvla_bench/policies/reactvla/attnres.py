@@ -50,6 +50,19 @@ class RotaryEmbedding(nn.Module):
         self.register_buffer("inv_freq", inv_freq, persistent=False)
 
     def forward(self, length: int, device: torch.device, dtype: torch.dtype):
+        """(cos, sin), each (L, head_dim / 2). Outside autograd each table is computed
+        once per length, device and dtype and kept (it depends on nothing else: the same
+        numbers every call); with gradients on, afresh (a table made in inference mode
+        cannot be saved for backward)."""
+        if torch.is_grad_enabled():
+            return self._table(length, device, dtype)
+        key = (length, str(device), dtype, torch.is_inference_mode_enabled())
+        cache = self.__dict__.setdefault("_tables", {})
+        if key not in cache:
+            cache[key] = self._table(length, device, dtype)
+        return cache[key]
+
+    def _table(self, length: int, device: torch.device, dtype: torch.dtype):
         positions = torch.arange(length, device=device, dtype=self.inv_freq.dtype)
         angles = torch.outer(positions, self.inv_freq)  # (L, head_dim / 2)
         return angles.cos().to(dtype), angles.sin().to(dtype)
@@ -63,7 +76,14 @@ def apply_rotary(x: torch.Tensor, cos: torch.Tensor, sin: torch.Tensor) -> torch
 
 
 class Attention(nn.Module):
-    """Bidirectional multi-head (or grouped-query) self-attention with RoPE, no biases."""
+    """Bidirectional multi-head (or grouped-query) self-attention with RoPE, no biases.
+
+    ``fused`` (``ReactVLA.fast_inference``): outside autograd, PyTorch's fused
+    ``scaled_dot_product_attention`` (grouped-query heads without copying k and v) instead of
+    the explicit softmax(q k^T) v, which the iMF loss's JVP differentiates. Equal to float32
+    rounding (tests/test_reactvla_inference.py)."""
+
+    fused = False
 
     def __init__(self, d_model: int, n_heads: int, n_kv_heads: int, dropout: float,
                  rope_base: float):
@@ -85,6 +105,10 @@ class Attention(nn.Module):
         v = self.v(x).view(batch, length, self.n_kv_heads, self.head_dim).transpose(1, 2)
         cos, sin = self.rope(length, x.device, x.dtype)
         q, k = apply_rotary(q, cos, sin), apply_rotary(k, cos, sin)  # (B, h, L, hd)
+        if self.fused and not torch.is_grad_enabled():
+            out = F.scaled_dot_product_attention(q, k, v,
+                                                 enable_gqa=self.n_kv_heads != self.n_heads)
+            return self.o(out.transpose(1, 2).reshape(batch, length, -1))
         if self.n_kv_heads != self.n_heads:
             repeat = self.n_heads // self.n_kv_heads
             k, v = k.repeat_interleave(repeat, dim=1), v.repeat_interleave(repeat, dim=1)

@@ -42,8 +42,11 @@ class SiglipEncoder(nn.Module):
 
     @torch.no_grad()
     def forward(self, images: torch.Tensor) -> torch.Tensor:
-        # SigLIP's processor normalises with mean 0.5 and std 0.5, i.e. to [-1, 1].
-        return self.model(pixel_values=images * 2.0 - 1.0).last_hidden_state
+        # SigLIP's processor normalises with mean 0.5 and std 0.5, i.e. to [-1, 1]. The
+        # model may compute in bfloat16 (ReactVLA.encoders_in); its tokens are float32.
+        dtype = next(self.model.parameters()).dtype
+        pixels = (images * 2.0 - 1.0).to(dtype)
+        return self.model(pixel_values=pixels).last_hidden_state.float()
 
 
 def words(text: str) -> list[str]:
@@ -126,5 +129,5 @@ class SmolVLMTextEncoder(nn.Module):
     @torch.no_grad()
     def forward(self, texts: list[str], device: torch.device) -> torch.Tensor:
         ids, mask = (tensor.to(device) for tensor in self.tokenize(texts))
-        hidden = self.model(input_ids=ids, attention_mask=mask).last_hidden_state
+        hidden = self.model(input_ids=ids, attention_mask=mask).last_hidden_state.float()
         return hidden * mask.unsqueeze(-1).to(hidden.dtype)

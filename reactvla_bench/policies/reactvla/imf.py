@@ -91,6 +91,14 @@ def flow_matching_loss(velocity_fn: VelocityFn, x: torch.Tensor, noise: torch.Te
     return (pseudo_huber(error, delta) if loss == "pseudo_huber" else error.pow(2)).mean()
 
 
+def grid(steps: int, batch: int, device: torch.device | str,
+         ) -> tuple[torch.Tensor, torch.Tensor]:
+    """The sampler's times 1 -> ... -> 0 (``steps`` + 1 of them) and a (B,) vector of ones
+    that makes a time a batch's column of it."""
+    return (torch.linspace(1.0, 0.0, steps + 1, device=device),
+            torch.ones(batch, device=device))
+
+
 @torch.no_grad()
 def sample(velocity_fn: VelocityFn, noise: torch.Tensor, steps: int,
            instantaneous: bool = False) -> torch.Tensor:
@@ -98,9 +106,8 @@ def sample(velocity_fn: VelocityFn, noise: torch.Tensor, steps: int,
     z_r = z_t - (t - r) u(z_t, r, t). With ``instantaneous``, each step uses u(z_t, t, t)
     instead: Euler integration of the instantaneous velocity, the flow-matching sampler."""
     z = noise
-    grid = torch.linspace(1.0, 0.0, steps + 1, device=noise.device)
-    ones = torch.ones(noise.shape[0], device=noise.device)
-    for t, r in zip(grid[:-1], grid[1:], strict=True):
+    grid_, ones = grid(steps, noise.shape[0], noise.device)
+    for t, r in zip(grid_[:-1], grid_[1:], strict=True):
         start = t if instantaneous else r
         z = z - (t - r) * velocity_fn(z, ones * start, ones * t)
     return z

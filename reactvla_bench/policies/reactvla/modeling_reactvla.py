@@ -22,9 +22,10 @@ from torch import nn
 from ..common.guidance import sample_flow_guided
 from ..common.noise import Generators, normal
 from ..common.normalize import Normalizer
-from .attnres import AttnResBackbone, RMSNorm
+from .attnres import Attention, AttnResBackbone, RMSNorm
 from .configuration_reactvla import ReactVLAConfig
 from .encoders import InstructionEmbedding, ResNet18GN, SiglipEncoder, SmolVLMTextEncoder
+from .imf import grid as imf_grid
 from .imf import imf_loss, sample, sample_times
 
 
@@ -60,10 +61,16 @@ class ActionTransformer(nn.Module):
         self.out_norm = RMSNorm(d, config.rms_eps)
         self.head = nn.Linear(d, config.action_dim)
 
+    def time_tokens(self, r: torch.Tensor, t: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+        """The tokens of r and t, each (B, 1, D): phi(sinusoid(.)), one projection shared."""
+        return (self.time_projection(self.time_embedding(r))[:, None],
+                self.time_projection(self.time_embedding(t))[:, None])
+
     def forward(self, z: torch.Tensor, r: torch.Tensor, t: torch.Tensor,
-                condition: torch.Tensor) -> torch.Tensor:
-        time_r = self.time_projection(self.time_embedding(r))[:, None]  # (B, 1, D)
-        time_t = self.time_projection(self.time_embedding(t))[:, None]  # (B, 1, D)
+                condition: torch.Tensor,
+                time_tokens: tuple[torch.Tensor, torch.Tensor] | None = None) -> torch.Tensor:
+        """``time_tokens``: those of (r, t), made beforehand (``ReactVLA.generate``)."""
+        time_r, time_t = time_tokens if time_tokens is not None else self.time_tokens(r, t)
         actions = self.action_projection(z)  # (B, H, D)
         tokens = torch.cat([time_r, time_t, condition, actions], dim=1)  # (B, 2 + Tc + H, D)
         hidden = self.backbone(self.embedding_dropout(tokens))
@@ -148,6 +155,32 @@ class ReactVLA(nn.Module):
 
     # --------------------------------------------------------------------------- encoding
 
+    # ----------------------------------------------------------------- faster inference
+
+    shared_vision_pass = False  # fast_inference: every camera in one pass of the encoder
+
+    def fast_inference(self, enabled: bool = True) -> ReactVLA:
+        """Inference with less work, equal to float32 rounding (not bit for bit): fused
+        attention in the action transformer (``attnres.Attention.fused``) and, with one
+        shared image encoder (SigLIP), every camera's frames in one pass of it."""
+        for module in self.modules():
+            if isinstance(module, Attention):
+                module.fused = enabled
+        self.shared_vision_pass = enabled
+        return self
+
+    def encoders_in(self, dtype: torch.dtype) -> ReactVLA:
+        """The frozen pretrained encoders (SigLIP, SmolVLM's text layers) computing in
+        ``dtype`` (the authors' bfloat16); their tokens come back as float32, and everything
+        trained stays in float32. The light encoders, trained with the rest, are left as
+        they are."""
+        for encoder in ([*self.vision.values()] if self.vision is not None else []) + [
+                self.text]:
+            if isinstance(encoder, (SiglipEncoder, SmolVLMTextEncoder)):
+                encoder.model.to(dtype)
+        self.__dict__.pop("_text_cache", None)
+        return self
+
     def encode(self, batch: dict[str, Any]) -> torch.Tensor:
         """Conditioning tokens W_c C, (B, Tc, D), from an observation batch: ``state`` (B, S),
         ``images`` {camera: (B, 3, H, W) in [0, 1]}, ``instruction`` [str] * B, and
@@ -155,7 +188,13 @@ class ReactVLA(nn.Module):
         state = batch["state"]
         device = state.device
         tokens = []
-        if self.vision is not None:
+        cameras = self.config.cameras
+        if self.vision is not None and self.shared_vision_pass and "shared" in self.vision \
+                and len(cameras) > 1:
+            frames = torch.cat([batch["images"][camera] for camera in cameras])
+            encoded = self.condition_projections["vision"](self.vision["shared"](frames))
+            tokens.extend(encoded.chunk(len(cameras)))  # camera by camera, as below
+        elif self.vision is not None:
             for camera in self.config.cameras:
                 encoder = self.vision[camera] if camera in self.vision else self.vision["shared"]
                 tokens.append(self.condition_projections["vision"](
@@ -197,6 +236,27 @@ class ReactVLA(nn.Module):
         """u(., r, t | C) with the conditioning closed over: the function the JVP takes."""
         return lambda z, r, t: self.transformer(z, r, t, condition)
 
+    def grid_velocity(self, condition: torch.Tensor, steps: int):
+        """``velocity`` for ``imf.sample``'s grid of ``steps`` steps, called once a step in
+        order: the time tokens of each step are made once per grid and batch size (the same
+        computation on the same times, kept), not at every call."""
+        tokens = iter(self._grid_time_tokens(steps, condition.shape[0], condition.device))
+        return lambda z, r, t: self.transformer(z, r, t, condition, time_tokens=next(tokens))
+
+    def _grid_time_tokens(self, steps: int, batch: int, device: torch.device) -> list:
+        projection = self.transformer.time_projection
+        # in-place updates of phi (an EMA copy in training) bump the versions: made anew
+        key = (steps, batch, str(device), projection.weight._version,
+               projection.bias._version, torch.is_inference_mode_enabled())
+        cache = self.__dict__.setdefault("_time_cache", {})
+        if key not in cache:
+            if len(cache) > 64:
+                cache.clear()
+            grid, ones = imf_grid(steps, batch, device)
+            cache[key] = [self.transformer.time_tokens(ones * r, ones * t)
+                          for t, r in zip(grid[:-1], grid[1:], strict=True)]
+        return cache[key]
+
     # ---------------------------------------------------------------------- train and act
 
     def loss(self, batch: dict[str, Any], generator: torch.Generator | None = None):
@@ -220,7 +280,8 @@ class ReactVLA(nn.Module):
         shape = (condition.shape[0], self.config.horizon, self.config.action_dim)
         if noise is None:
             noise = normal(shape, generator, condition.device)
-        chunk = sample(self.velocity(condition), noise, steps or self.config.inference_steps)
+        steps = steps or self.config.inference_steps
+        chunk = sample(self.grid_velocity(condition, steps), noise, steps)
         return self.normalizer.unnormalize("action", chunk)
 
     @torch.no_grad()

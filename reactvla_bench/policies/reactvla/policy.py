@@ -18,11 +18,31 @@ class ReactVLAPolicy(CheckpointPolicy):
     loader = staticmethod(load_checkpoint)
 
     def __init__(self, checkpoint: str | None = None, device: str = "cpu",
-                 inference_steps: int | None = None, seed: int = 0, batch_rows: int = 0):
+                 inference_steps: int | None = None, seed: int = 0, batch_rows: int = 0,
+                 fast: bool = False, encoder_dtype: str | None = None,
+                 compile: bool = False):
         super().__init__(checkpoint, device, seed, batch_rows)
         self.inference_steps = inference_steps or self.config.inference_steps
         if self.inference_steps < 1:
             raise ValueError(f"inference_steps must be at least 1, got {self.inference_steps}")
+        # Faster inference, each equal to a stated tolerance rather than bit for bit
+        # (tests/test_reactvla_inference.py): fused attention and one image-encoder pass for
+        # every camera (fast), the frozen encoders in bfloat16 as the authors run them
+        # (encoder_dtype=bfloat16), and the action transformer through torch.compile, which
+        # on a GPU captures CUDA graphs (compile).
+        if fast:
+            self.model.fast_inference()
+        if encoder_dtype is not None:
+            dtypes = {"bfloat16": torch.bfloat16, "float16": torch.float16,
+                      "float32": torch.float32}
+            if encoder_dtype not in dtypes:
+                raise ValueError(f"encoder_dtype must be one of {sorted(dtypes)}, got "
+                                 f"{encoder_dtype!r}")
+            self.model.encoders_in(dtypes[encoder_dtype])
+        if compile:
+            mode = "reduce-overhead" if self.device.type == "cuda" else None
+            self.model.transformer = torch.compile(self.model.transformer, mode=mode,
+                                                   dynamic=False)
 
     def generate(self, batch: dict, generators) -> torch.Tensor:
         return self.model.generate(batch, self.inference_steps, generator=generators)
