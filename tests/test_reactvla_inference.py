@@ -236,3 +236,15 @@ def test_the_policy_options_of_the_fast_path(tmp_path):
     torch.testing.assert_close(chunk(compiled), eager, atol=1e-5, rtol=1e-5)  # compiled again
     with pytest.raises(ValueError, match="encoder_dtype must be one of"):
         make_policy("reactvla", checkpoint=str(tmp_path / "ck"), encoder_dtype="fp8")
+
+
+def test_a_model_built_in_inference_mode_samples_the_same():
+    """Weights made under torch.inference_mode keep no version counter: the time tokens are
+    then made at each call, and the chunk is the same."""
+    with torch.inference_mode():
+        model = paper_like()
+        batch = batch_of(model)
+        noise = torch.randn(3, model.config.horizon, 3,
+                            generator=torch.Generator().manual_seed(5))
+        chunk = model.generate(batch, steps=2, noise=noise)
+    assert torch.equal(chunk, plain_generate(paper_like(), batch, 2, noise))

@@ -44,6 +44,8 @@ class RMSNorm(nn.Module):
 class RotaryEmbedding(nn.Module):
     """Rotary position embedding (Su et al., 2021) over the whole token sequence."""
 
+    keep_tables = True  # False: a table afresh every call (benchmarks/policy_latency.py)
+
     def __init__(self, head_dim: int, base: float = 10000.0):
         super().__init__()
         inv_freq = base ** (-torch.arange(0, head_dim, 2, dtype=torch.float32) / head_dim)
@@ -54,7 +56,7 @@ class RotaryEmbedding(nn.Module):
         once per length, device and dtype and kept (it depends on nothing else: the same
         numbers every call); with gradients on, afresh (a table made in inference mode
         cannot be saved for backward)."""
-        if torch.is_grad_enabled():
+        if torch.is_grad_enabled() or not self.keep_tables:
             return self._table(length, device, dtype)
         key = (length, str(device), dtype, torch.is_inference_mode_enabled())
         cache = self.__dict__.setdefault("_tables", {})

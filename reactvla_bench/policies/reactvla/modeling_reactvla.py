@@ -210,6 +210,7 @@ class ReactVLA(nn.Module):
         return torch.cat(tokens, dim=1)
 
     cache_instructions = True  # False: encode every call (benchmarks/reactvla_latency.py)
+    keep_time_tokens = True  # False: the time tokens made at every call (the same numbers)
 
     def _text_tokens(self, instructions: list[str], device: torch.device) -> torch.Tensor:
         """The text encoder's tokens of each instruction; at inference (eval mode, no
@@ -245,16 +246,22 @@ class ReactVLA(nn.Module):
 
     def _grid_time_tokens(self, steps: int, batch: int, device: torch.device) -> list:
         projection = self.transformer.time_projection
-        # in-place updates of phi (an EMA copy in training) bump the versions: made anew
-        key = (steps, batch, str(device), projection.weight._version,
-               projection.bias._version, torch.is_inference_mode_enabled())
+        grid, ones = imf_grid(steps, batch, device)
+
+        def make() -> list:
+            return [self.transformer.time_tokens(ones * r, ones * t)
+                    for t, r in zip(grid[:-1], grid[1:], strict=True)]
+
+        try:  # in-place updates of phi (an EMA copy in training) bump the versions
+            versions = (projection.weight._version, projection.bias._version)
+        except RuntimeError:  # weights made in inference mode keep no versions: made anew
+            return make()
+        key = (steps, batch, str(device), *versions, torch.is_inference_mode_enabled())
         cache = self.__dict__.setdefault("_time_cache", {})
         if key not in cache:
             if len(cache) > 64:
                 cache.clear()
-            grid, ones = imf_grid(steps, batch, device)
-            cache[key] = [self.transformer.time_tokens(ones * r, ones * t)
-                          for t, r in zip(grid[:-1], grid[1:], strict=True)]
+            cache[key] = make()
         return cache[key]
 
     # ---------------------------------------------------------------------- train and act
@@ -281,7 +288,9 @@ class ReactVLA(nn.Module):
         if noise is None:
             noise = normal(shape, generator, condition.device)
         steps = steps or self.config.inference_steps
-        chunk = sample(self.grid_velocity(condition, steps), noise, steps)
+        velocity = self.grid_velocity(condition, steps) if self.keep_time_tokens else \
+            self.velocity(condition)
+        chunk = sample(velocity, noise, steps)
         return self.normalizer.unnormalize("action", chunk)
 
     @torch.no_grad()
