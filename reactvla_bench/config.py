@@ -52,9 +52,6 @@ class RunConfig:
         if self.backend not in BACKENDS:
             raise SettingError("backend", f"must be one of {', '.join(BACKENDS)}, got "
                                           f"{self.backend!r}")
-        if self.backend == "ray" and self.shared_policy:
-            raise SettingError("backend", "ray does not serve a shared policy yet: drop "
-                                          "--shared-policy, or use the local backend")
         if not self.batch_wait_ms >= 0:
             raise SettingError("batch_wait_ms", f"must be >= 0, got {self.batch_wait_ms!r}")
         if self.seed is not None and (not isinstance(self.seed, int) or self.seed < 0):

@@ -13,12 +13,21 @@ plays in order) is not retried mid-stream: it and the rest of its sequence becom
 rows, as with local workers, and ``--retry-errors`` plays the sequence again. When every
 actor is gone and no node takes a new one, the episodes still waiting become error rows.
 
+With ``--shared-policy`` the policy is loaded once, in a ``PolicyServerActor``: a batching
+policy server (``serve --max-batch W``, its passes padded to W rows) on the node Ray places
+it, with one GPU where ``--device`` is a GPU, on that node's address and a token made for
+the run; the episode actors play with ``remote`` clients of it, and the rows are those of
+the policy itself, as with a local ``--shared-policy``.
+
 Ray is an optional dependency (``pip install reactvla-bench[ray]``).
 """
 
 from __future__ import annotations
 
+import dataclasses
 import os
+import secrets
+import threading
 from collections import deque
 from collections.abc import Callable, Iterator
 from typing import Any
@@ -53,6 +62,41 @@ class EpisodeActor:
 
     def play(self, episode: Episode) -> dict[str, Any]:
         return self.player.play(episode)
+
+
+class PolicyServerActor:
+    """A Ray actor's body: the run's one policy behind a batching server on its node."""
+
+    def __init__(self, plan: Plan, token: str):
+        import ray
+
+        from .build import policy_from
+        from .registry import silence_out_of_date_warnings
+        from .serving.server import PolicyServer
+
+        silence_out_of_date_warnings()
+        config = plan.config
+        self.error, self.server = "", None
+        try:
+            self.server = PolicyServer(
+                lambda: policy_from(config.policy, config.checkpoint, config.policy_kwargs,
+                                    config.device),
+                config.policy, host=ray.util.get_node_ip_address(), port=0, token=token,
+                max_clients=config.workers, max_batch=config.workers,
+                max_wait_ms=config.batch_wait_ms, log=lambda line: None)
+        except Exception as error:  # noqa: BLE001 - told to the driver by url()
+            self.error = f"the shared policy: {error}"
+            return
+        threading.Thread(target=self.server.serve_forever, name="shared-policy",
+                         daemon=True).start()
+
+    def url(self) -> tuple[str, str]:
+        """(the server's address, "") once it listens, else ("", the setup error)."""
+        return (self.server.url, "") if self.server is not None else ("", self.error)
+
+    def stop(self) -> None:
+        if self.server is not None:
+            self.server.shutdown()
 
 
 def _ray():
@@ -92,6 +136,26 @@ def play_on_ray(plan: Plan, episodes: list[Episode], on_ready: Callable[[], None
     lost = (ray.exceptions.RayActorError, ray.exceptions.WorkerCrashedError,
             ray.exceptions.NodeDiedError) if hasattr(ray.exceptions, "NodeDiedError") else (
             ray.exceptions.RayActorError, ray.exceptions.WorkerCrashedError)
+    if plan.config.shared_policy and plan.policy_server is None:
+        token = secrets.token_hex(16)
+        gpus = 1 if str(plan.config.device).startswith("cuda") else 0
+        server = ray.remote(num_cpus=0 if gpus else 1, num_gpus=gpus, max_restarts=0)(
+            PolicyServerActor).remote(plan, token)
+        try:
+            url, problem = ray.get(server.url.remote(), timeout=ACTOR_START_S)
+        except ray.exceptions.GetTimeoutError:
+            ray.kill(server)
+            raise SetupError(f"no Ray node took the shared policy within {ACTOR_START_S:.0f} "
+                             f"s (it needs {'a GPU' if gpus else 'one free CPU'})") from None
+        if problem:
+            ray.kill(server)
+            raise SetupError(problem)
+        try:
+            yield from play_on_ray(dataclasses.replace(plan, policy_server=(url, token)),
+                                   episodes, on_ready, address)
+        finally:
+            ray.kill(server)
+        return
     pending = deque(episodes)
     attempts: dict[str, int] = {}  # episode key -> times lost so far
     owner: dict[str, Any] = {}  # sequence -> the actor that plays it

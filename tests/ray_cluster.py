@@ -42,13 +42,16 @@ def main() -> int:
     parser.add_argument("--lose-all", action="store_true",
                         help="no actor on the head node: killing the second loses them all")
     parser.add_argument("--actor-start-s", type=float, default=None)
+    parser.add_argument("--shared-policy", action="store_true",
+                        help="the policy served once by an actor (a CPU more on the head)")
     args = parser.parse_args()
     if args.actor_start_s is not None:
         from reactvla_bench import ray_backend
 
         ray_backend.ACTOR_START_S = args.actor_start_s
     cluster = Cluster(initialize_head=True, connect=False, head_node_args={
-        "num_cpus": 0 if args.lose_all else 1, "node_ip_address": "127.0.0.1",
+        "num_cpus": 0 if args.lose_all else 1 + args.shared_policy,
+        "node_ip_address": "127.0.0.1",
         "include_dashboard": False})
     others = [cluster.add_node(num_cpus=1, node_ip_address="127.0.0.1")
               for _ in range(args.nodes - 1)]
@@ -77,6 +80,7 @@ def main() -> int:
                                 episodes=args.episodes, seed=100, max_steps=120,
                                 env_kwargs={"obs_mode": "state"}, out=args.out,
                                 workers=args.nodes - args.lose_all, backend="ray",
+                                shared_policy=args.shared_policy,
                                 ray_address=cluster.address))
     elapsed = time.perf_counter() - began
     ray.shutdown()

@@ -90,3 +90,20 @@ def test_every_actor_lost_ends_each_waiting_episode_as_an_error_row(tmp_path):
     local = local_rows(tmp_path, 6)
     for row in finished:
         assert row["cumulative_reward"] == local[row["seed"]]["cumulative_reward"]
+
+
+def test_a_shared_policy_actor_serves_every_episode_actor(tmp_path):
+    """``--backend ray --shared-policy``: the policy loaded once by a server actor on a node
+    of the cluster, two episode actors its clients; the rows of one worker, under the
+    policy's own name, with the serving columns filled."""
+    out = tmp_path / "ray.csv"
+    report = in_own_namespace(str(out), "6", "--shared-policy")
+    assert report["errors"] == 0 and report["missing"] == 0
+    rows = {row["seed"]: row for row in read_rows(out)}
+    local = local_rows(tmp_path, 6)
+    assert sorted(rows) == sorted(local)
+    for seed, row in local.items():
+        assert rows[seed]["policy"] == "scripted"
+        assert rows[seed]["cumulative_reward"] == row["cumulative_reward"]
+        assert rows[seed]["steps"] == row["steps"]
+        assert float(rows[seed]["server_ms_mean"]) >= 0 and rows[seed]["server_batch_mean"]
