@@ -248,3 +248,15 @@ def test_a_model_built_in_inference_mode_samples_the_same():
                             generator=torch.Generator().manual_seed(5))
         chunk = model.generate(batch, steps=2, noise=noise)
     assert torch.equal(chunk, plain_generate(paper_like(), batch, 2, noise))
+
+
+def test_kept_rope_tables_are_those_of_each_length():
+    """Tables kept for one sequence length are not handed out for another."""
+    from reactvla_bench.policies.reactvla.attnres import RotaryEmbedding
+
+    rope = RotaryEmbedding(8)
+    with torch.no_grad():
+        for length in (5, 7, 5):
+            cos, sin = rope(length, torch.device("cpu"), torch.float32)
+            fresh = rope._table(length, torch.device("cpu"), torch.float32)
+            assert torch.equal(cos, fresh[0]) and torch.equal(sin, fresh[1])
