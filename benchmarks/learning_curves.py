@@ -146,21 +146,24 @@ def plot(table, column: str, env_id: str, path: str) -> None:
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    figure, axes = plt.subplots(1, 2, figsize=(9, 3.4), constrained_layout=True)
+    figure, axes = plt.subplots(2, 2, figsize=(9, 6.2), constrained_layout=True,
+                                squeeze=False)
     steps = np.array([t[0] for t in table], float)
     walls = np.array([t[4] for t in table], float)
-    mean = np.array([t[2][0] for t in table])
-    low = np.array([t[2][1] for t in table])
-    high = np.array([t[2][2] for t in table])
-    for axis, x, label in ((axes[0], steps, "optimiser steps"),
-                           (axes[1], walls / 3600.0, "training wall-clock (h)")):
-        axis.plot(x, mean, marker="o")
-        axis.fill_between(x, low, high, alpha=0.25)
-        axis.set_xlabel(label)
-        axis.set_ylabel(column.replace("_", " ") + (" (%)" if column != "cumulative_reward"
-                                                    else ""))
-        axis.grid(alpha=0.3)
-    figure.suptitle(f"{env_id}: validation score, mean over runs with 95% interval")
+    score = column.replace("_", " ") + (" (%)" if column != "cumulative_reward" else "")
+    for row, (index, name) in enumerate(((2, score), (3, "success (%)"))):
+        mean = np.array([t[index][0] for t in table])
+        low = np.array([t[index][1] for t in table])
+        high = np.array([t[index][2] for t in table])
+        for axis, x, label in ((axes[row][0], steps, "optimiser steps"),
+                               (axes[row][1], walls / 3600.0, "training wall-clock (h)")):
+            axis.plot(x, mean, marker="o")
+            axis.fill_between(x, low, high, alpha=0.25)
+            axis.set_xlabel(label)
+            axis.set_ylabel(name)
+            axis.grid(alpha=0.3)
+    figure.suptitle(f"{env_id}: validation score and success, mean over runs with 95% "
+                    "interval")
     Path(path).parent.mkdir(parents=True, exist_ok=True)
     figure.savefig(path, dpi=120)
 
