@@ -3,6 +3,9 @@
 # no training). The other scripts here end by calling it. Run from the repository root.
 set -euo pipefail
 board() { reactvla-bench leaderboard "$@" >/dev/null; }
+# has POLICY FILE...: whether the result files hold rows of POLICY (a pass still training
+# has none of some methods yet, and compare needs both)
+has() { local policy=$1; shift; cut -d, -f2 "$@" | grep -qx "$policy"; }
 cd leaderboards
 board fetchreach_sb3.csv --format md --out fetchreach_sb3.md
 board libero_smoke.csv --table libero --format md --out libero_smoke.md
@@ -47,6 +50,7 @@ lowdim_tables() (  # the tables of one pass of reproduction_lowdim.sh, in its fo
     --out reproduction_lowdim.md
   board $lowdim --table runs --format md --intervals --out reproduction_lowdim_runs.md
   for b in act diffusion; do
+    has "$b" $lowdim || continue
     # the rows without policy overrides: each method as its configuration samples
     reactvla-bench compare $lowdim --a 'reactvla@*reactvla-state-s*' --b "$b@*$b-state-s*" \
       --a-kwargs --b-kwargs --out "reproduction_lowdim_reactvla_vs_$b.md" >/dev/null
@@ -65,6 +69,7 @@ if [ -f reproduction_image.csv ]; then
   board reproduction_image.csv --table runs --format md --intervals \
     --out reproduction_image_runs.md
   for b in act diffusion; do
+    has "$b" reproduction_image.csv || continue
     reactvla-bench compare reproduction_image.csv --a reactvla --b "$b" \
       --out "reproduction_image_reactvla_vs_$b.md" >/dev/null
   done
