@@ -70,20 +70,13 @@ class PolicyServerActor:
     def __init__(self, plan: Plan, token: str):
         import ray
 
-        from .build import policy_from
         from .registry import silence_out_of_date_warnings
-        from .serving.server import PolicyServer
+        from .serving.shared import shared_server
 
         silence_out_of_date_warnings()
-        config = plan.config
         self.error, self.server = "", None
         try:
-            self.server = PolicyServer(
-                lambda: policy_from(config.policy, config.checkpoint, config.policy_kwargs,
-                                    config.device),
-                config.policy, host=ray.util.get_node_ip_address(), port=0, token=token,
-                max_clients=config.workers, max_batch=config.workers,
-                max_wait_ms=config.batch_wait_ms, log=lambda line: None)
+            self.server = shared_server(plan.config, ray.util.get_node_ip_address(), token)
         except Exception as error:  # noqa: BLE001 - told to the driver by url()
             self.error = f"the shared policy: {error}"
             return
@@ -93,10 +86,6 @@ class PolicyServerActor:
     def url(self) -> tuple[str, str]:
         """(the server's address, "") once it listens, else ("", the setup error)."""
         return (self.server.url, "") if self.server is not None else ("", self.error)
-
-    def stop(self) -> None:
-        if self.server is not None:
-            self.server.shutdown()
 
 
 def _ray():

@@ -29,24 +29,32 @@ class SharedPolicy:
     token: str
 
 
-@contextmanager
-def shared_policy(config: RunConfig) -> Iterator[SharedPolicy]:
-    """The run's policy served to its workers for as long as the block runs; SetupError
-    (from building it) before any worker starts."""
+def shared_server(config: RunConfig, host: str, token: str,
+                  built: list | None = None) -> PolicyServer:
+    """A batching server of the run's policy for its ``config.workers`` clients on ``host``
+    (a port the OS picks); each policy it builds is added to ``built``. Here and on the Ray
+    backend's server actor."""
     from ..build import policy_from  # build imports the harness, which this module serves
-
-    token = secrets.token_hex(16)
-    built: list = []
 
     def build():
         policy = policy_from(config.policy, config.checkpoint, config.policy_kwargs,
                              config.device)
-        built.append(policy)
+        if built is not None:
+            built.append(policy)
         return policy
 
-    server = PolicyServer(build, config.policy, host="127.0.0.1", port=0, token=token,
-                          max_clients=config.workers, max_batch=config.workers,
-                          max_wait_ms=config.batch_wait_ms, log=lambda line: None)
+    return PolicyServer(build, config.policy, host=host, port=0, token=token,
+                        max_clients=config.workers, max_batch=config.workers,
+                        max_wait_ms=config.batch_wait_ms, log=lambda line: None)
+
+
+@contextmanager
+def shared_policy(config: RunConfig) -> Iterator[SharedPolicy]:
+    """The run's policy served to its workers for as long as the block runs; SetupError
+    (from building it) before any worker starts."""
+    token = secrets.token_hex(16)
+    built: list = []
+    server = shared_server(config, "127.0.0.1", token, built)
     thread = threading.Thread(target=server.serve_forever, name="shared-policy", daemon=True)
     thread.start()
     try:

@@ -200,25 +200,25 @@ class CheckpointPolicy:
         return batch
 
 
-def pad_rows(batch: dict, generators: list, rows: int, device: torch.device,
+def pad_rows(batch: dict, generators: Sequence, rows: int, device: torch.device | str,
              ) -> tuple[dict, list]:
-    """``batch`` filled up to ``rows`` rows with copies of its first, each copy drawing its
+    """``batch`` filled up to ``rows`` rows with copies of its first (tensors along their
+    first dimension, lists by their first item, dicts key by key), each copy drawing its
     noise from a generator of its own (the sessions' generators are not touched)."""
     extra = rows - len(generators)
-    out: dict[str, Any] = {}
-    for key, value in batch.items():
-        if key == "instruction":
-            out[key] = list(value) + [value[0]] * extra
-        elif key == "images":
-            out[key] = {camera: _fill(frames, extra) for camera, frames in value.items()}
-        else:
-            out[key] = _fill(value, extra)
     spare = [torch.Generator(device=device).manual_seed(0) for _ in range(extra)]
-    return out, list(generators) + spare
+    return fill_rows(batch, extra), list(generators) + spare
 
 
-def _fill(tensor: torch.Tensor, extra: int) -> torch.Tensor:
-    return torch.cat([tensor, tensor[:1].expand(extra, *tensor.shape[1:])])
+def fill_rows(value: Any, extra: int) -> Any:
+    """``value`` with ``extra`` copies of its first row added (see ``pad_rows``)."""
+    if isinstance(value, torch.Tensor):
+        return torch.cat([value, value[:1].expand(extra, *value.shape[1:])])
+    if isinstance(value, dict):
+        return {key: fill_rows(item, extra) for key, item in value.items()}
+    if isinstance(value, list):
+        return value + value[:1] * extra
+    return value
 
 
 def collate(batches: Sequence[dict]) -> dict:

@@ -30,6 +30,7 @@ import copy
 import io
 import json
 import os
+from collections import deque
 from collections.abc import Sequence
 from pathlib import Path
 from typing import Any
@@ -240,32 +241,30 @@ class LeRobotPolicy:
     def infer_batch(self, requests: Sequence[tuple[LeRobotPolicy, dict]]) -> list[np.ndarray]:
         """One ``predict_action_chunk`` for (session, observation) pairs of sessions forked
         from this policy; row i's noise from session i's generator."""
-        from collections import deque
+        from ..common.policy import fill_rows, pad_rows
 
         torch = self._torch
         sessions = [session for session, _ in requests]
         if any(session.policy is not self.policy for session in sessions):
             raise ValueError("infer_batch needs sessions forked from this policy")
-        rows = max(self.batch_rows, len(sessions))
-        fill = [0] * (rows - len(sessions))  # padding rows: copies of the first request
+        extra = max(self.batch_rows - len(sessions), 0)  # padding: copies of the first row
         with torch.inference_mode():
             if self.kind == "diffusion":  # it reads its queues: the sessions' own, stacked
                 keys = [key for key in sessions[0].queues if key.startswith("observation.")]
-                order = sessions + [sessions[i] for i in fill]
                 self.policy._queues = {**self.policy._queues, **{key: deque(
-                    torch.cat([session.queues[key][step] for session in order])
+                    fill_rows(torch.cat([session.queues[key][step] for session in sessions]),
+                              extra)
                     for step in range(len(sessions[0].queues[key]))) for key in keys}}
                 batch: dict[str, Any] = {key: None for key in keys}
             else:
                 parts = [session._batch(obs) for session, obs in requests]
-                parts += [parts[i] for i in fill]
                 batch = {key: (torch.cat([part[key] for part in parts])
                                if isinstance(parts[0][key], torch.Tensor)
                                else [item for part in parts for item in part[key]]
                                if isinstance(parts[0][key], list) else parts[0][key])
                          for key in parts[0]}
-            generators = [session.generator for session in sessions] + [
-                torch.Generator(device=self.device).manual_seed(0) for _ in fill]
+            batch, generators = pad_rows(batch, [session.generator for session in sessions],
+                                         len(sessions) + extra, self.device)
             shape = self.noise_shape()
             kwargs = {}
             if shape is not None:

@@ -246,9 +246,9 @@ class ReactVLA(nn.Module):
 
     def _grid_time_tokens(self, steps: int, batch: int, device: torch.device) -> list:
         projection = self.transformer.time_projection
-        grid, ones = imf_grid(steps, batch, device)
 
         def make() -> list:
+            grid, ones = imf_grid(steps, batch, device)
             return [self.transformer.time_tokens(ones * r, ones * t)
                     for t, r in zip(grid[:-1], grid[1:], strict=True)]
 
