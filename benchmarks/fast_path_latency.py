@@ -19,10 +19,12 @@ variant is timed in interleaved rounds, so drift in the machine's load reaches a
 ReactVLA variants: **before** (every earlier branch re-stacked and re-normalised in each
 sublayer, the instruction encoded at every call, the RoPE tables and time tokens made at
 every call), **after** (that work removed, bit for bit the same chunk), **fast** (fused
-attention and one SigLIP pass for all cameras, equal to float32 rounding) and, at paper
-size, **fast + bf16 encoders** (the frozen SigLIP in bfloat16, as the authors run it).
-Diffusion Policy samples with 100 DDPM steps (its paper's and the ReactVLA paper's
-setting).
+attention with one q/k/v product, one gate/up product, token-major depth mixing, and one
+SigLIP pass for all cameras; equal to float32 rounding) and, at paper size, **fast + bf16
+encoders** (the frozen SigLIP in bfloat16, as the authors run it). The small table adds
+ReactVLA at one step (the paper's one-step end) for reference; the comparisons with ACT and
+DP are at 2 steps. Diffusion Policy samples with 100 DDPM steps (its paper's and the
+ReactVLA paper's setting).
 """
 
 from __future__ import annotations
@@ -109,6 +111,8 @@ def small_variants(root: str, env_id: str) -> dict:
             "ReactVLA, 2 steps, after": (plain, False),
             "ReactVLA, 2 steps, fast": (policy("reactvla", inference_steps=2, fast=True),
                                         False),
+            # the paper's one-step end, for reference: not part of the 2-step comparisons
+            "ReactVLA, 1 step, fast": (policy("reactvla", inference_steps=1, fast=True), False),
             "ACT": (policy("act"), False),
             "Diffusion Policy, 100 DDPM steps": (
                 policy("diffusion", sampler="ddpm", inference_steps=100), False)}
@@ -194,7 +198,7 @@ def main() -> None:
         rows = {label: values for (config, label), values in times.items() if config == name}
         after = statistics.median(rows["ReactVLA, 2 steps, after"])
         best = min(statistics.median(values) for label, values in rows.items()
-                   if label.startswith("ReactVLA"))
+                   if label.startswith("ReactVLA, 2 steps"))
         dp = statistics.median(rows["Diffusion Policy, 100 DDPM steps"])
         print(f"\n## {name} configurations\n")
         print("| variant | median ms | p95 ms | DP / this |")

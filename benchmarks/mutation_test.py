@@ -3,6 +3,7 @@ which test catches each.
 
     python benchmarks/mutation_test.py                      # every policy
     python benchmarks/mutation_test.py --policy reactvla    # one policy
+    python benchmarks/mutation_test.py --bug "fast path"    # the bugs whose text has this
 
 Each mutation replaces one exact line fragment of the package (it must occur exactly once)
 in a scratch copy of the repository, then runs that policy's test files there with pytest
@@ -93,6 +94,17 @@ MUTATIONS = [
     Mutation("reactvla", "RoPE tables kept whatever the sequence length",
              R + "attnres.py", "key = (length, str(device), dtype, torch.is_inference_mode_",
              "key = (str(device), dtype, torch.is_inference_mode_"),
+    Mutation("reactvla", "fast path: q and k swapped out of the packed product",
+             R + "attnres.py", "q, k, v = qkv.split", "k, q, v = qkv.split"),
+    Mutation("reactvla", "fast path: gate and up swapped out of the packed product",
+             R + "attnres.py", "gate, up = F.linear", "up, gate = F.linear"),
+    Mutation("reactvla", "fast path: packed weights stale after a weight update",
+             R + "attnres.py", "(w.data_ptr(), w._version)", "(w.data_ptr(),)"),
+    Mutation("reactvla", "fast path: token-major mixing weights normalised over tokens",
+             R + "attnres.py", "mixer.pseudo_query).softmax(dim=-1)",
+             "mixer.pseudo_query).softmax(dim=0)"),
+    Mutation("reactvla", "fast path: last branch returned instead of the sum",
+             R + "attnres.py", "return values.sum(dim=1).view", "return values[:, -1].view"),
     Mutation("reactvla", "training actions not normalised", R + "modeling_reactvla.py",
              'actions = self.normalizer.normalize("action", batch["actions"])',
              'actions = batch["actions"]'),
@@ -202,8 +214,13 @@ def run_tests(where: Path, tests: list[str]) -> tuple[bool, str]:
 def main() -> int:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--policy", nargs="+", choices=sorted(TESTS), default=sorted(TESTS))
+    parser.add_argument("--bug", default="",
+                        help="only the planted bugs whose description contains this text")
     args = parser.parse_args()
-    chosen = [m for m in MUTATIONS if m.policy in args.policy]
+    chosen = [m for m in MUTATIONS if m.policy in args.policy and args.bug in m.bug]
+    if not chosen:
+        parser.error(f"no planted bug of {' '.join(args.policy)} matches --bug {args.bug!r}")
+    args.policy = sorted({m.policy for m in chosen})
     print(stamp("mutation testing"))
     print("| policy | planted bug | file | caught by |\n|---|---|---|---|")
     survived = 0

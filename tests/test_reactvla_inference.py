@@ -193,6 +193,44 @@ def test_fast_inference_agrees_to_float32_rounding():
     assert torch.equal(model.generate(batch, steps=2, noise=noise), plain)
 
 
+def test_fast_inference_packs_the_projections_and_follows_weight_updates():
+    """In the fast path q/k/v and gate/up are each one product (the separate projections are
+    never called) and the depth mixing is token-major; the packed matrices follow in-place
+    updates of the weights (an optimiser step, ``load_state_dict``) rather than going stale."""
+    from reactvla_bench.policies.reactvla import attnres
+
+    model = paper_like().fast_inference()
+    batch = batch_of(model)
+    noise = torch.randn(3, model.config.horizon, 3, generator=torch.Generator().manual_seed(5))
+    separate = [0]
+    projections = [sub.function.q for sub in model.transformer.backbone.sublayers
+                   if isinstance(sub.function, attnres.Attention)] + \
+        [sub.function.gate for sub in model.transformer.backbone.sublayers
+         if isinstance(sub.function, attnres.SwiGLU)]
+    hooks = [p.register_forward_hook(lambda *a: separate.__setitem__(0, separate[0] + 1))
+             for p in projections]
+    token_major = []
+    fused_forward = attnres.AttnResBackbone._forward_fused
+    attnres.AttnResBackbone._forward_fused = lambda self, x: token_major.append(x.shape) or \
+        fused_forward(self, x)
+    try:
+        fast = model.generate(batch, steps=2, noise=noise)
+    finally:
+        attnres.AttnResBackbone._forward_fused = fused_forward
+        for hook in hooks:
+            hook.remove()
+    assert separate[0] == 0 and len(token_major) == 2  # both steps, through the packed path
+    with torch.no_grad():  # a step's in-place update of one projection of each kind
+        for p in projections:
+            p.weight.mul_(1.5)
+        model.transformer.backbone.sublayers[0].function.v.weight.add_(0.01)
+    updated = model.generate(batch, steps=2, noise=noise)
+    model.fast_inference(False)
+    plain = model.generate(batch, steps=2, noise=noise)
+    assert not torch.allclose(updated, fast)
+    torch.testing.assert_close(updated, plain, atol=1e-5, rtol=1e-5)
+
+
 def test_bfloat16_encoders_agree_to_bfloat16_rounding():
     """The frozen encoders in bfloat16 (the authors' setting): float32 tokens, within
     bfloat16's precision of the float32 encoders' conditioning, the trained parts in

@@ -70,6 +70,22 @@ class RotaryEmbedding(nn.Module):
         return angles.cos().to(dtype), angles.sin().to(dtype)
 
 
+def packed_weight(module: nn.Module, *weights: torch.Tensor) -> torch.Tensor:
+    """``torch.cat(weights)`` (several projections of one input as one matrix product), made
+    once and kept on ``module`` while the weights are unchanged: the key is each weight's
+    storage and version counter, which an optimiser step or ``load_state_dict`` bumps.
+    Weights made in inference mode keep no version, so theirs is made at every call."""
+    try:
+        key = (tuple((w.data_ptr(), w._version) for w in weights),
+               torch.is_inference_mode_enabled())
+    except RuntimeError:
+        return torch.cat(weights)
+    kept = module.__dict__.get("_packed")
+    if kept is None or kept[0] != key:
+        kept = module.__dict__["_packed"] = (key, torch.cat(weights))
+    return kept[1]
+
+
 def apply_rotary(x: torch.Tensor, cos: torch.Tensor, sin: torch.Tensor) -> torch.Tensor:
     """Rotate channel pairs of x (B, heads, L, head_dim) by the position angles."""
     x1, x2 = x[..., 0::2], x[..., 1::2]
@@ -80,10 +96,10 @@ def apply_rotary(x: torch.Tensor, cos: torch.Tensor, sin: torch.Tensor) -> torch
 class Attention(nn.Module):
     """Bidirectional multi-head (or grouped-query) self-attention with RoPE, no biases.
 
-    ``fused`` (``ReactVLA.fast_inference``): outside autograd, PyTorch's fused
-    ``scaled_dot_product_attention`` (grouped-query heads without copying k and v) instead of
-    the explicit softmax(q k^T) v, which the iMF loss's JVP differentiates. Equal to float32
-    rounding (tests/test_reactvla_inference.py)."""
+    ``fused`` (``ReactVLA.fast_inference``): outside autograd, q, k and v from one matrix
+    product, and PyTorch's fused ``scaled_dot_product_attention`` (grouped-query heads without
+    copying k and v) instead of the explicit softmax(q k^T) v, which the iMF loss's JVP
+    differentiates. Equal to float32 rounding (tests/test_reactvla_inference.py)."""
 
     fused = False
 
@@ -102,12 +118,19 @@ class Attention(nn.Module):
 
     def forward(self, x: torch.Tensor) -> torch.Tensor:
         batch, length, _ = x.shape  # (B, L, D)
-        q = self.q(x).view(batch, length, self.n_heads, self.head_dim).transpose(1, 2)
-        k = self.k(x).view(batch, length, self.n_kv_heads, self.head_dim).transpose(1, 2)
-        v = self.v(x).view(batch, length, self.n_kv_heads, self.head_dim).transpose(1, 2)
+        fused = self.fused and not torch.is_grad_enabled()
+        if fused:
+            qkv = F.linear(x, packed_weight(self, self.q.weight, self.k.weight, self.v.weight))
+            q, k, v = qkv.split([self.q.out_features, self.k.out_features,
+                                 self.v.out_features], dim=-1)
+        else:
+            q, k, v = self.q(x), self.k(x), self.v(x)
+        q = q.view(batch, length, self.n_heads, self.head_dim).transpose(1, 2)
+        k = k.view(batch, length, self.n_kv_heads, self.head_dim).transpose(1, 2)
+        v = v.view(batch, length, self.n_kv_heads, self.head_dim).transpose(1, 2)
         cos, sin = self.rope(length, x.device, x.dtype)
         q, k = apply_rotary(q, cos, sin), apply_rotary(k, cos, sin)  # (B, h, L, hd)
-        if self.fused and not torch.is_grad_enabled():
+        if fused:
             out = F.scaled_dot_product_attention(q, k, v,
                                                  enable_gqa=self.n_kv_heads != self.n_heads)
             return self.o(out.transpose(1, 2).reshape(batch, length, -1))
@@ -121,7 +144,12 @@ class Attention(nn.Module):
 
 
 class SwiGLU(nn.Module):
-    """Gated feed-forward layer w_down(silu(w_gate x) * w_up x) (Shazeer, 2020)."""
+    """Gated feed-forward layer w_down(silu(w_gate x) * w_up x) (Shazeer, 2020).
+
+    ``fused`` (``ReactVLA.fast_inference``): outside autograd, the gate and up projections as
+    one matrix product."""
+
+    fused = False
 
     def __init__(self, d_model: int, hidden: int, dropout: float):
         super().__init__()
@@ -131,7 +159,12 @@ class SwiGLU(nn.Module):
         self.dropout = nn.Dropout(dropout)
 
     def forward(self, x: torch.Tensor) -> torch.Tensor:
-        return self.dropout(self.down(F.silu(self.gate(x)) * self.up(x)))
+        if self.fused and not torch.is_grad_enabled():
+            gate, up = F.linear(x, packed_weight(self, self.gate.weight, self.up.weight)).split(
+                [self.gate.out_features, self.up.out_features], dim=-1)
+        else:
+            gate, up = self.gate(x), self.up(x)
+        return self.dropout(self.down(F.silu(gate) * up))
 
 
 class DepthMixer(nn.Module):
@@ -171,6 +204,10 @@ class AttnResBackbone(nn.Module):
     # inference through preallocated buffers (False: the training path's form, for
     # benchmarks/reactvla_latency.py --fast-path, which times both)
     buffered_inference = True
+    # ReactVLA.fast_inference: the buffers laid out token-major, (B*L, n, D), so that each
+    # depth mixture is one batched matrix product rather than two einsums (equal to float32
+    # rounding, not bit for bit)
+    fused = False
 
     def __init__(self, d_model: int, n_blocks: int, n_heads: int, n_kv_heads: int,
                  ffn_hidden: int, dropout: float, rope_base: float, eps: float,
@@ -190,7 +227,7 @@ class AttnResBackbone(nn.Module):
                 x = x + sublayer(x)
             return x
         if self.buffered_inference and not torch.is_grad_enabled():  # the same, less work
-            return self._forward_inference(x)
+            return self._forward_fused(x) if self.fused else self._forward_inference(x)
         branches = [x]  # v_0: the input embedding
         for sublayer in self.sublayers:
             h = sublayer.mixer(torch.stack(branches))  # (B, L, D)
@@ -214,3 +251,22 @@ class AttnResBackbone(nn.Module):
             values[m] = out
             keys[m] = rms_normalize(out, mixer.eps)
         return values.sum(dim=0)
+
+    def _forward_fused(self, x: torch.Tensor) -> torch.Tensor:
+        """``_forward_inference`` with token-major buffers: for each token, the mixing
+        weights are its keys so far times the pseudo-query, and its mixture one (1, m) x
+        (m, D) product."""
+        batch, length, width = x.shape
+        count = len(self.sublayers) + 1
+        values = x.new_empty((batch * length, count, width))
+        keys = x.new_empty((batch * length, count, width))
+        values[:, 0] = x.reshape(-1, width)
+        keys[:, 0] = rms_normalize(values[:, 0], self.sublayers[0].mixer.eps)
+        for m, sublayer in enumerate(self.sublayers, start=1):
+            mixer = sublayer.mixer
+            weights = torch.matmul(keys[:, :m], mixer.pseudo_query).softmax(dim=-1)  # (BL, m)
+            h = torch.bmm(weights[:, None], values[:, :m])  # (BL, 1, D)
+            out = sublayer(h.view(batch, length, width)).reshape(-1, width)
+            values[:, m] = out
+            keys[:, m] = rms_normalize(out, mixer.eps)
+        return values.sum(dim=1).view(batch, length, width)

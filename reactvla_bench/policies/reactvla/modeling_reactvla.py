@@ -22,7 +22,7 @@ from torch import nn
 from ..common.guidance import sample_flow_guided
 from ..common.noise import Generators, normal
 from ..common.normalize import Normalizer
-from .attnres import Attention, AttnResBackbone, RMSNorm
+from .attnres import Attention, AttnResBackbone, RMSNorm, SwiGLU
 from .configuration_reactvla import ReactVLAConfig
 from .encoders import InstructionEmbedding, ResNet18GN, SiglipEncoder, SmolVLMTextEncoder
 from .imf import grid as imf_grid
@@ -160,11 +160,13 @@ class ReactVLA(nn.Module):
     shared_vision_pass = False  # fast_inference: every camera in one pass of the encoder
 
     def fast_inference(self, enabled: bool = True) -> ReactVLA:
-        """Inference with less work, equal to float32 rounding (not bit for bit): fused
-        attention in the action transformer (``attnres.Attention.fused``) and, with one
-        shared image encoder (SigLIP), every camera's frames in one pass of it."""
+        """Inference with less work, equal to float32 rounding (not bit for bit): in the
+        action transformer, fused attention with one q/k/v product
+        (``attnres.Attention.fused``), one gate/up product (``attnres.SwiGLU.fused``) and
+        token-major depth mixing (``attnres.AttnResBackbone.fused``); with one shared image
+        encoder (SigLIP), every camera's frames in one pass of it."""
         for module in self.modules():
-            if isinstance(module, Attention):
+            if isinstance(module, (Attention, SwiGLU, AttnResBackbone)):
                 module.fused = enabled
         self.shared_vision_pass = enabled
         return self
