@@ -55,6 +55,12 @@ lowdim_tables() (  # the tables of one pass of reproduction_lowdim.sh, in its fo
     reactvla-bench compare $lowdim --a 'reactvla@*reactvla-state-s*' --b "$b@*$b-state-s*" \
       --a-kwargs --b-kwargs --out "reproduction_lowdim_reactvla_vs_$b.md" >/dev/null
   done
+  # Diffusion Policy as its reference samples (reproduction_lowdim_ddpm.sh: 100 DDPM steps)
+  if grep -q 'sampler"": ""ddpm' $lowdim; then
+    reactvla-bench compare $lowdim --a 'reactvla@*reactvla-state-s*' \
+      --b 'diffusion@*diffusion-state-s*' --a-kwargs --b-kwargs sampler=ddpm \
+      inference_steps=100 --out reproduction_lowdim_reactvla_vs_diffusion_ddpm100.md >/dev/null
+  fi
   if [ -f reactivity_lowdim.csv ]; then
     board reactivity_lowdim.csv --table reactivity --format md --out reactivity_lowdim.md \
       --plot reactivity_lowdim.png
