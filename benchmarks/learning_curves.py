@@ -121,8 +121,10 @@ def main() -> int:
     table = []
     for step in sorted(curves):
         values = np.array(curves[step])
-        fit = mean_interval(values[:, 0].tolist())
-        hit = mean_interval(values[:, 1].tolist())
+        # the rates are in [0, 100] %, so are their intervals; a raw reward is not clipped
+        fit = mean_interval(values[:, 0].tolist(),
+                            None if column == "cumulative_reward" else (0.0, 100.0))
+        hit = mean_interval(values[:, 1].tolist(), (0.0, 100.0))
         wall = float(np.nanmean(values[:, 2])) if np.isfinite(values[:, 2]).any() else np.nan
         table.append((step, len(values), fit, hit, wall))
         print(f"| {step} | {len(values)} | {cell(fit, len(values))} | "

@@ -59,8 +59,11 @@ def t_quantile_975(df: int) -> float:
     return z + g1 / df + g2 / df ** 2 + g3 / df ** 3
 
 
-def mean_interval(values: Sequence[float]) -> tuple[float, float, float] | None:
-    """Mean and its 95 % Student t interval; one value has no interval (low = high = it)."""
+def mean_interval(values: Sequence[float], bounds: tuple[float, float] | None = None,
+                  ) -> tuple[float, float, float] | None:
+    """Mean and its 95 % Student t interval; one value has no interval (low = high = it).
+    ``bounds``: the range the quantity cannot leave (a rate in [0, 100] %), to which the
+    interval is clipped."""
     array = np.asarray(values, dtype=float)
     if array.size == 0:
         return None
@@ -68,4 +71,7 @@ def mean_interval(values: Sequence[float]) -> tuple[float, float, float] | None:
     if array.size == 1:
         return (mean, mean, mean)
     half = t_quantile_975(array.size - 1) * float(array.std(ddof=1)) / math.sqrt(array.size)
-    return (mean, mean - half, mean + half)
+    low, high = mean - half, mean + half
+    if bounds is not None:
+        low, high = max(low, bounds[0]), min(high, bounds[1])
+    return (mean, low, high)

@@ -14,7 +14,7 @@ import pytest
 
 from reactvla_bench import leaderboard
 from reactvla_bench.results import ResultsFile
-from reactvla_bench.stats import t_quantile_975, wilson_interval
+from reactvla_bench.stats import mean_interval, t_quantile_975, wilson_interval
 
 
 def write_results(path, entries):
@@ -111,6 +111,17 @@ def test_reward_cells_carry_the_t_interval(roboimi_csv):
     half = 12.706 * math.sqrt(5000.0) / math.sqrt(2)  # t(0.975, 1) s / sqrt(n)
     assert (peg.value, peg.n) == (150.0, 2)
     assert (peg.low, peg.high) == (pytest.approx(150 - half), pytest.approx(150 + half))
+
+
+def test_a_mean_interval_is_clipped_to_the_bounds_it_is_given():
+    """Three seeds at 0, 0 and 5 %: the t interval 1.67 +- 4.30 * 2.89 / sqrt(3) reaches below
+    zero, which a rate cannot; with bounds (0, 100) only that side is clipped."""
+    mean, low, high = mean_interval([0.0, 0.0, 5.0])
+    half = t_quantile_975(2) * math.sqrt(25 / 3) / math.sqrt(3)
+    assert (mean, low, high) == pytest.approx((5 / 3, 5 / 3 - half, 5 / 3 + half))
+    assert mean_interval([0.0, 0.0, 5.0], (0.0, 100.0)) == pytest.approx((5 / 3, 0.0,
+                                                                          5 / 3 + half))
+    assert mean_interval([99.0, 100.0, 100.0], (0.0, 100.0))[2] == 100.0
 
 
 def test_t_quantiles_meet_their_closed_forms():
