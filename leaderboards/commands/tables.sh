@@ -5,7 +5,7 @@ set -euo pipefail
 board() { reactvla-bench leaderboard "$@" >/dev/null; }
 # has POLICY FILE...: whether the result files hold rows of POLICY (a pass still training
 # has none of some methods yet, and compare needs both)
-has() { local policy=$1; shift; cut -d, -f2 "$@" | grep -qx "$policy"; }
+has() { local policy=$1; shift; cut -d, -f2 "$@" | grep -x "$policy" >/dev/null; }
 cd leaderboards
 board fetchreach_sb3.csv --format md --out fetchreach_sb3.md
 board libero_smoke.csv --table libero --format md --out libero_smoke.md
