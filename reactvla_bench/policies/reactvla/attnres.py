@@ -70,15 +70,23 @@ class RotaryEmbedding(nn.Module):
         return angles.cos().to(dtype), angles.sin().to(dtype)
 
 
-def packed_weight(module: nn.Module, *weights: torch.Tensor) -> torch.Tensor:
-    """``torch.cat(weights)`` (several projections of one input as one matrix product), made
-    once and kept on ``module`` while the weights are unchanged: the key is each weight's
-    storage and version counter, which an optimiser step or ``load_state_dict`` bumps.
-    Weights made in inference mode keep no version, so theirs is made at every call."""
+def weights_key(*weights: torch.Tensor) -> tuple | None:
+    """What identifies the values of ``weights`` for a cache of something made from them:
+    each one's storage and version counter (an optimiser step or ``load_state_dict`` bumps
+    it), and whether inference mode is on. None for weights made in inference mode, which keep
+    no version: what is made from them is made anew at every call."""
     try:
-        key = (tuple((w.data_ptr(), w._version) for w in weights),
-               torch.is_inference_mode_enabled())
+        return (tuple((w.data_ptr(), w._version) for w in weights),
+                torch.is_inference_mode_enabled())
     except RuntimeError:
+        return None
+
+
+def packed_weight(module: nn.Module, *weights: torch.Tensor) -> torch.Tensor:
+    """``torch.cat(weights)`` (several projections of one input as one matrix product), kept
+    on ``module`` while ``weights_key`` says the weights are unchanged."""
+    key = weights_key(*weights)
+    if key is None:
         return torch.cat(weights)
     kept = module.__dict__.get("_packed")
     if kept is None or kept[0] != key:

@@ -22,7 +22,7 @@ from torch import nn
 from ..common.guidance import sample_flow_guided
 from ..common.noise import Generators, normal
 from ..common.normalize import Normalizer
-from .attnres import Attention, AttnResBackbone, RMSNorm, SwiGLU
+from .attnres import Attention, AttnResBackbone, RMSNorm, SwiGLU, weights_key
 from .configuration_reactvla import ReactVLAConfig
 from .encoders import InstructionEmbedding, ResNet18GN, SiglipEncoder, SmolVLMTextEncoder
 from .imf import grid as imf_grid
@@ -254,11 +254,11 @@ class ReactVLA(nn.Module):
             return [self.transformer.time_tokens(ones * r, ones * t)
                     for t, r in zip(grid[:-1], grid[1:], strict=True)]
 
-        try:  # in-place updates of phi (an EMA copy in training) bump the versions
-            versions = (projection.weight._version, projection.bias._version)
-        except RuntimeError:  # weights made in inference mode keep no versions: made anew
+        # in-place updates of phi (an EMA copy in training) change its key
+        versions = weights_key(projection.weight, projection.bias)
+        if versions is None:  # weights made in inference mode keep no versions: made anew
             return make()
-        key = (steps, batch, str(device), *versions, torch.is_inference_mode_enabled())
+        key = (steps, batch, str(device), versions)
         cache = self.__dict__.setdefault("_time_cache", {})
         if key not in cache:
             if len(cache) > 64:
