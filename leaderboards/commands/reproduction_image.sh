@@ -8,13 +8,22 @@
 # steps (its paper's real-robot setting). benchmarks/gpu_reproduction.py runs the full
 # protocol (validation, selection, 3 seeds) on a GPU. The reference points (hold, scripted)
 # are the low-dimensional table's: the same episodes, as the observation mode changes no
-# physics, without rendering frames nobody reads. Run from the repository root after
-# reactivity_learned.sh (TASKS="PegSocket Transfer") has trained the checkpoints.
+# physics, without rendering frames nobody reads. Run from the repository root; it trains
+# the checkpoints as reactivity_learned.sh does (the same recipe) and resumes: a training
+# from its last checkpoint (one already at 1500 steps is left as it is), the evaluation
+# from its result rows.
 set -euo pipefail
 out=leaderboards/reproduction_image.csv
 common=(--episodes 50 --seed 1000 --max-steps 400 --out "$out")
 for task in ${TASKS:-PegSocket Transfer}; do
   env=RoboIMI-$task-v1
+  [ -f "demos/v1/$task.hdf5" ] || reactvla-bench collect --env "$env" --episodes 50 \
+    --max-steps 400 --image-size 96 --out "demos/v1/$task.hdf5"
+  for policy in reactvla act diffusion; do
+    reactvla-bench train --policy "$policy" --data "demos/v1/$task.hdf5" \
+      --out "ck/v1/$task/$policy-small" --config small --steps 1500 --batch-size 16 \
+      --checkpoint-every 250 --resume
+  done
   reactvla-bench run --policy reactvla --checkpoint "ck/v1/$task/reactvla-small" --env "$env" \
     "${common[@]}"
   reactvla-bench run --policy act --checkpoint "ck/v1/$task/act-small" --env "$env" \

@@ -80,3 +80,19 @@ if [ -f reproduction_image.csv ]; then
       --out "reproduction_image_reactvla_vs_$b.md" >/dev/null
   done
 fi
+# training seed 0 trained again (reproduction_lowdim_seed0.sh): the test rows of its selected
+# snapshots, Diffusion Policy with both samplers, and ReactVLA against each of the two
+retrained="reproduction_lowdim_s0_retrained_PegSocket.csv reproduction_lowdim_s0_retrained_Transfer.csv"
+if [ -f reproduction_lowdim_s0_retrained_Transfer.csv ]; then
+  board $retrained --table runs --format md --intervals --out reproduction_lowdim_s0_retrained_runs.md
+  reactvla-bench compare $retrained --a reactvla --b diffusion --a-kwargs --b-kwargs \
+    --out reproduction_lowdim_s0_retrained_reactvla_vs_diffusion.md >/dev/null
+  if grep -q 'sampler"": ""ddpm' $retrained; then
+    reactvla-bench compare $retrained --a reactvla --b diffusion --a-kwargs --b-kwargs \
+      sampler=ddpm inference_steps=100 \
+      --out reproduction_lowdim_s0_retrained_reactvla_vs_diffusion_ddpm100.md >/dev/null
+    reactvla-bench compare $retrained --a diffusion --b diffusion --a-kwargs sampler=ddpm \
+      inference_steps=100 --b-kwargs \
+      --out reproduction_lowdim_s0_retrained_diffusion_ddpm100_vs_ddim10.md >/dev/null
+  fi
+fi
