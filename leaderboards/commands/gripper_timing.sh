@@ -1,0 +1,23 @@
+#!/usr/bin/env bash
+# When the low-dimensional reproduction's policies close their grippers in closed loop,
+# against the expert, on the 10 held-out placements of offline_diagnostic.sh (seeds
+# 5000..5009), 200 steps: training seed 0's selected snapshots of ReactVLA and ACT, and
+# Diffusion Policy's last snapshot under both samplers; then ReactVLA and Diffusion Policy
+# again with the gripper readings shown as open for the first 80 steps (the expert first
+# closes a gripper at step 90 on both tasks). Run from the repository root after
+# reproduction_lowdim_seed0.sh (or reproduction_lowdim.sh).
+set -euo pipefail
+selected() { python -c "import json,sys; print(json.load(open(sys.argv[1]))['snapshot'])" \
+  "ck/v1/$1/$2-state-s0/selected.json"; }
+for task in ${TASKS:-PegSocket Transfer}; do
+  final=$(ls -d ck/v1/"$task"/diffusion-state-s0/snapshots/step_* | sort | tail -n 1)
+  common=(--data "demos/v1/$task-heldout.hdf5" --env-kwargs obs_mode=state)
+  dp=(--model "diffusion=$final" --model "diffusion=$final:sampler=ddpm,inference_steps=100")
+  {
+    python benchmarks/gripper_timing.py "${common[@]}" --model "reactvla=$(selected "$task" reactvla)" \
+      --model "act=$(selected "$task" act)" "${dp[@]}"
+    echo
+    python benchmarks/gripper_timing.py "${common[@]}" --mask-gripper-until 80 \
+      --model "reactvla=$(selected "$task" reactvla)" "${dp[@]}"
+  } > "leaderboards/gripper_timing_$task.md"
+done
