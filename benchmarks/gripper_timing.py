@@ -24,11 +24,10 @@ import argparse
 
 import gymnasium as gym
 import numpy as np
-from offline_action_error import parse_model, read_demos  # this folder's sibling
+from offline_action_error import begin_episode, parse_model, read_demos  # a sibling
 
 import reactvla_bench  # noqa: F401
 from reactvla_bench.cli import parse_key_values
-from reactvla_bench.policies.base import TaskSpec
 from reactvla_bench.registry import make_policy
 
 
@@ -50,9 +49,7 @@ def rollout(policy, env, demo: dict, env_id: str, instruction: str, steps: int,
         state[dims] = open_readings
         return {**observation, "state": state}
 
-    policy.reset(TaskSpec(env_id=env_id, instruction=instruction, observation_space=None,
-                          action_space=None, control_hz=0.0, seed=demo["seed"]))
-    observe = getattr(policy, "observe", None) if getattr(policy, "observes", True) else None
+    observe = begin_episode(policy, env_id, instruction, demo["seed"])
     if observe is not None:
         observe(seen(obs, 0))
     readings = [np.asarray(obs["state"], np.float32)[dims]]
@@ -95,10 +92,11 @@ def main() -> int:
     header = " | ".join(f"gripper {d}: demo / closed loop (median step)" for d in dims)
     print(f"| model | {header} | reward [min, max] |")
     print("|---|" + "---|" * len(dims) + "---|")
+    expert = {d: [first_below(np.asarray(demo["obs"]["state"])[:, d], args.closed_below)
+                  for demo in demos] for d in dims}
     for text in args.model:
         name, folder, kwargs = parse_model(text)
         policy = make_policy(name, checkpoint=folder, **kwargs)
-        expert = {d: [] for d in dims}
         closed = {d: [] for d in dims}
         rewards = []
         for demo in demos:
@@ -106,8 +104,6 @@ def main() -> int:
                                        args.mask_gripper_until)
             rewards.append(reward)
             for k, d in enumerate(dims):
-                expert[d].append(first_below(np.asarray(demo["obs"]["state"])[:, d],
-                                             args.closed_below))
                 closed[d].append(first_below(readings[:, k], args.closed_below))
         cells = " | ".join(f"{median(expert[d])} / {median(closed[d])}" for d in dims)
         label = f"{name} ({folder}{'; ' + str(kwargs) if kwargs else ''})"

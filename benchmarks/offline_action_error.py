@@ -42,7 +42,7 @@ import reactvla_bench  # noqa: F401
 from reactvla_bench.cli import parse_key_values
 from reactvla_bench.envs.roboimi.env import CONTROL_HZ
 from reactvla_bench.envs.roboimi.experts import EXPERTS
-from reactvla_bench.policies.base import TaskSpec
+from reactvla_bench.policies.base import TaskSpec, traits_of
 from reactvla_bench.registry import make_policy
 
 
@@ -71,15 +71,21 @@ def observation(demo: dict, t: int) -> dict:
     return out
 
 
+def begin_episode(policy, env_id: str, instruction: str, seed: int):
+    """Reset ``policy`` for the episode of ``seed``; its ``observe`` where the harness would
+    call it every step (``traits_of``), else None."""
+    policy.reset(TaskSpec(env_id=env_id, instruction=instruction, observation_space=None,
+                          action_space=None, control_hz=0.0, seed=seed))
+    return traits_of(policy).observe
+
+
 def chunk_errors(policy, demo: dict, env_id: str,
                  instruction: str) -> tuple[list[np.ndarray], list[np.ndarray]]:
     """(absolute errors of every executed action, of each chunk's first action), each
     (A,) arrays in the action's units."""
     actions = demo["actions"]
     length = len(actions)
-    policy.reset(TaskSpec(env_id=env_id, instruction=instruction, observation_space=None,
-                          action_space=None, control_hz=0.0, seed=demo["seed"]))
-    observe = getattr(policy, "observe", None)
+    observe = begin_episode(policy, env_id, instruction, demo["seed"])
     if observe is not None:
         observe(observation(demo, 0))
     every, first = [], []

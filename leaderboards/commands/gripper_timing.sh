@@ -7,17 +7,17 @@
 # closes a gripper at step 90 on both tasks). Run from the repository root after
 # reproduction_lowdim_seed0.sh (or reproduction_lowdim.sh).
 set -euo pipefail
-selected() { python -c "import json,sys; print(json.load(open(sys.argv[1]))['snapshot'])" \
-  "ck/v1/$1/$2-state-s0/selected.json"; }
+source "$(dirname "$0")/common.sh"  # selected
 for task in ${TASKS:-PegSocket Transfer}; do
+  reactvla=$(selected "ck/v1/$task/reactvla-state-s0")
   final=$(ls -d ck/v1/"$task"/diffusion-state-s0/snapshots/step_* | sort | tail -n 1)
   common=(--data "demos/v1/$task-heldout.hdf5" --env-kwargs obs_mode=state)
   dp=(--model "diffusion=$final" --model "diffusion=$final:sampler=ddpm,inference_steps=100")
   {
-    python benchmarks/gripper_timing.py "${common[@]}" --model "reactvla=$(selected "$task" reactvla)" \
-      --model "act=$(selected "$task" act)" "${dp[@]}"
+    python benchmarks/gripper_timing.py "${common[@]}" --model "reactvla=$reactvla" \
+      --model "act=$(selected "ck/v1/$task/act-state-s0")" "${dp[@]}"
     echo
     python benchmarks/gripper_timing.py "${common[@]}" --mask-gripper-until 80 \
-      --model "reactvla=$(selected "$task" reactvla)" "${dp[@]}"
+      --model "reactvla=$reactvla" "${dp[@]}"
   } > "leaderboards/gripper_timing_$task.md"
 done

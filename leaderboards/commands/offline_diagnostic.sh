@@ -8,8 +8,7 @@
 # under both samplers (10 DDIM steps, the state preset's; 100 DDPM steps, the reference's).
 # Run from the repository root after reproduction_lowdim.sh.
 set -euo pipefail
-selected() { python -c "import json,sys; print(json.load(open(sys.argv[1]))['snapshot'])" \
-  "ck/v1/$1/$2-state-s0/selected.json"; }
+source "$(dirname "$0")/common.sh"  # selected
 for task in ${TASKS:-PegSocket Transfer}; do
   env=RoboIMI-$task-v1
   [ -f "demos/v1/$task-heldout.hdf5" ] || reactvla-bench collect --env "$env" --episodes 10 \
@@ -18,8 +17,9 @@ for task in ${TASKS:-PegSocket Transfer}; do
   final=$(ls -d ck/v1/"$task"/diffusion-state-s0/snapshots/step_* | sort | tail -n 1)
   python benchmarks/offline_action_error.py --data "demos/v1/$task-heldout.hdf5" \
     --train-data "demos/v1/$task.hdf5" \
-    --model "reactvla=$(selected "$task" reactvla)" --model "act=$(selected "$task" act)" \
-    --model "diffusion=$(selected "$task" diffusion)" --model "diffusion=$final" \
+    --model "reactvla=$(selected "ck/v1/$task/reactvla-state-s0")" \
+    --model "act=$(selected "ck/v1/$task/act-state-s0")" \
+    --model "diffusion=$(selected "ck/v1/$task/diffusion-state-s0")" --model "diffusion=$final" \
     --model "diffusion=$final:sampler=ddpm,inference_steps=100" \
     > "leaderboards/offline_diagnostic_$task.md"
 done

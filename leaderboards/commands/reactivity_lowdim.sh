@@ -6,6 +6,7 @@
 # scripted expert's chunks of 8 and the hold policy. Run from the repository root after
 # reproduction_lowdim.sh.
 set -euo pipefail
+source "$(dirname "$0")/common.sh"  # selected
 out=leaderboards/reactivity_lowdim.csv
 state=(--env-kwargs obs_mode=state --max-steps 400)
 common=(--episodes "${EPISODES:-10}" --seed 1000 "${state[@]}"
@@ -20,10 +21,9 @@ for task in ${TASKS:-PegSocket Transfer}; do
   reactvla-bench sweep --policy scripted --policy-kwargs chunk=8 --env "$env" "${common[@]}" \
     --executor sync hold async ensemble
   for policy in reactvla act diffusion; do
-    selected=$(python -c "import json,sys; print(json.load(open(sys.argv[1]))['snapshot'])" \
-      "ck/v1/$task/$policy-state-s0/selected.json")
     # shellcheck disable=SC2086
-    reactvla-bench sweep --policy "$policy" --checkpoint "$selected" --env "$env" \
+    reactvla-bench sweep --policy "$policy" \
+      --checkpoint "$(selected "ck/v1/$task/$policy-state-s0")" --env "$env" \
       "${common[@]}" --executor ${executors[$policy]}
   done
 done

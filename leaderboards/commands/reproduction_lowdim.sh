@@ -14,6 +14,7 @@
 # curves (validation score against steps and wall-clock, 95 % intervals across seeds) go to
 # leaderboards/curves/. Run from the repository root; checkpoints go to ck/v1/<task>/.
 set -euo pipefail
+source "$(dirname "$0")/common.sh"  # selected
 seeds=${SEEDS:-0 1 2}
 every=${EVERY:-1000}
 # The budgets (about 7 CPU-hours for the 18 trainings on one core each): ACT's reference
@@ -51,9 +52,8 @@ for task in ${TASKS:-PegSocket Transfer}; do
       --out "leaderboards/curves/${task}_${policy}_validation.csv" \
       --plot "leaderboards/curves/${task}_${policy}.png"
     for seed in $seeds; do
-      selected=$(python -c "import json,sys; print(json.load(open(sys.argv[1]))['snapshot'])" \
-        "ck/v1/$task/$policy-state-s$seed/selected.json")
-      reactvla-bench run --policy "$policy" --checkpoint "$selected" --env "$env" \
+      reactvla-bench run --policy "$policy" \
+        --checkpoint "$(selected "ck/v1/$task/$policy-state-s$seed")" --env "$env" \
         --episodes 50 --seed 1000 "${state[@]}" --out "$out"
     done
   done

@@ -6,8 +6,9 @@
 # Each seed's lowest-validation-loss snapshot (from its training/log.csv) on the first
 # EPISODES (20) of the test seeds (a 100-step sampler costs ten times the 10-step one), its
 # 100 network evaluations a call batched over 8 workers that share one policy
-# (--shared-policy). The rows go to the low-dimensional result files, a method of their
-# own by their policy overrides. Run from the repository root after reproduction_lowdim.sh.
+# (--shared-policy). The rows go to the low-dimensional result files (OUT, with one task),
+# a method of their own by their policy overrides. Run from the repository root after
+# reproduction_lowdim.sh.
 set -euo pipefail
 for task in ${TASKS:-PegSocket Transfer}; do
   for seed in ${SEEDS:-0 1 2}; do
@@ -19,7 +20,8 @@ if r['val_loss']]; print(min(rows, key=lambda r: float(r['val_loss']))['step'])"
       --checkpoint "$(printf '%s/snapshots/step_%06d' "$dir" "$step")" \
       --policy-kwargs sampler=ddpm inference_steps=100 --env "RoboIMI-$task-v1" \
       --episodes "${EPISODES:-20}" --seed 1000 --env-kwargs obs_mode=state --max-steps 400 \
-      --workers "${WORKERS:-8}" --shared-policy --out "leaderboards/reproduction_lowdim_$task.csv"
+      --workers "${WORKERS:-8}" --shared-policy \
+      --out "${OUT:-leaderboards/reproduction_lowdim_$task.csv}"
   done
 done
 [ -n "${TASKS:-}" ] && exit 0  # the tables once every task is done

@@ -16,6 +16,7 @@
 # independent: `TASKS=PegSocket ... & TASKS=Transfer ...` with OMP_NUM_THREADS=1 uses two
 # cores. Run from the repository root; it resumes like reproduction_lowdim.sh.
 set -euo pipefail
+source "$(dirname "$0")/common.sh"  # selected
 declare -A steps=([reactvla]=${STEPS_REACTVLA:-8000} [diffusion]=${STEPS_DIFFUSION:-8000}
                   [act]=${STEPS_ACT:-10000})
 declare -A rule=([reactvla]=rollouts [diffusion]=rollouts [act]=val_loss)
@@ -36,25 +37,15 @@ for task in ${TASKS:-PegSocket Transfer}; do
     python benchmarks/learning_curves.py --env "$env" --run "$dir" --val-seed 500 \
       --val-episodes 20 --rule "${rule[$policy]}" "${state[@]}" \
       --out "leaderboards/curves/${task}_${policy}_s0_retrained_validation.csv"
-    selected=$(python -c "import json,sys; print(json.load(open(sys.argv[1]))['snapshot'])" \
-      "$dir/selected.json")
-    reactvla-bench run --policy "$policy" --checkpoint "$selected" --env "$env" \
+    reactvla-bench run --policy "$policy" --checkpoint "$(selected "$dir")" --env "$env" \
       --episodes 50 --seed 1000 "${state[@]}" \
       --out "leaderboards/reproduction_lowdim_s0_retrained_$task.csv"
   done
   TASKS=$task bash leaderboards/commands/offline_diagnostic.sh
   TASKS=$task bash leaderboards/commands/reactivity_lowdim.sh
-  # Diffusion Policy as its reference samples (100 DDPM steps), on all 50 test episodes:
-  # the lowest-validation-loss snapshot, as reproduction_lowdim_ddpm.sh picks it
-  dir=ck/v1/$task/diffusion-state-s0
-  step=$(python -c "import csv, sys; rows = [r for r in csv.DictReader(open(sys.argv[1]))
-if r['val_loss']]; print(min(rows, key=lambda r: float(r['val_loss']))['step'])" \
-    "$dir/training/log.csv")
-  reactvla-bench run --policy diffusion \
-    --checkpoint "$(printf '%s/snapshots/step_%06d' "$dir" "$step")" \
-    --policy-kwargs sampler=ddpm inference_steps=100 --env "$env" --episodes 50 --seed 1000 \
-    "${state[@]}" --workers 8 --shared-policy \
-    --out "leaderboards/reproduction_lowdim_s0_retrained_$task.csv"
+  # Diffusion Policy as its reference samples (100 DDPM steps), on all 50 test episodes
+  OUT=leaderboards/reproduction_lowdim_s0_retrained_$task.csv SEEDS=0 EPISODES=50 \
+    TASKS=$task bash leaderboards/commands/reproduction_lowdim_ddpm.sh
 done
 [ -n "${TASKS:-}" ] && exit 0  # the tables once every task is done
 bash leaderboards/commands/tables.sh
