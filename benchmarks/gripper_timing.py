@@ -28,12 +28,26 @@ from offline_action_error import begin_episode, parse_model, read_demos  # a sib
 
 import reactvla_bench  # noqa: F401
 from reactvla_bench.cli import parse_key_values
+from reactvla_bench.envs.schema import obs_mode_for
+from reactvla_bench.policies.base import traits_of
 from reactvla_bench.registry import make_policy
 
 
 def first_below(readings: np.ndarray, threshold: float) -> int | None:
     below = np.nonzero(readings < threshold)[0]
     return int(below[0]) if len(below) else None
+
+
+def env_kwargs_of(policy, user: dict) -> dict:
+    """gym.make arguments as the harness builds them (``build.env_kwargs_for``): the user's,
+    then what the policy asks for (an image policy's frame size), then the observation mode
+    its inputs need, so that an image policy sees the frames it was trained on."""
+    traits = traits_of(policy)
+    kwargs = dict(user)
+    for key, value in traits.env_kwargs.items():
+        kwargs.setdefault(key, value)
+    kwargs.setdefault("obs_mode", obs_mode_for(traits.required_obs))
+    return kwargs
 
 
 def rollout(policy, env, demo: dict, env_id: str, instruction: str, steps: int,
@@ -84,7 +98,7 @@ def main() -> int:
     args = parser.parse_args()
     env_id, instruction, demos = read_demos(args.data)
     demos = demos[: args.demos]
-    env = gym.make(env_id, **parse_key_values(args.env_kwargs, "--env-kwargs"))
+    user_env_kwargs = parse_key_values(args.env_kwargs, "--env-kwargs")
     dims = args.gripper_dims
     print(f"# {len(demos)} held-out demos of {env_id}, {args.steps} steps in closed loop; a "
           f"gripper is closed below {args.closed_below}; readings masked as open for the "
@@ -97,6 +111,7 @@ def main() -> int:
     for text in args.model:
         name, folder, kwargs = parse_model(text)
         policy = make_policy(name, checkpoint=folder, **kwargs)
+        env = gym.make(env_id, **env_kwargs_of(policy, user_env_kwargs))
         closed = {d: [] for d in dims}
         rewards = []
         for demo in demos:
@@ -105,6 +120,7 @@ def main() -> int:
             rewards.append(reward)
             for k, d in enumerate(dims):
                 closed[d].append(first_below(readings[:, k], args.closed_below))
+        env.close()
         cells = " | ".join(f"{median(expert[d])} / {median(closed[d])}" for d in dims)
         label = f"{name} ({folder}{'; ' + str(kwargs) if kwargs else ''})"
         print(f"| {label} | {cells} | "

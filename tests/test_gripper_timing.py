@@ -83,3 +83,22 @@ def test_median_counts_never_as_later_than_every_step():
     assert gripper_timing.median([30, 10, None]) == "30"
     assert gripper_timing.median([30, None, None, 10]) == "never (2 of 4 closed)"
     assert gripper_timing.median([None, None]) == "never (0 of 2 closed)"
+
+
+class SmallImagePolicy:
+    required_obs = ("images", "state")
+    env_kwargs = {"image_size": 96}
+
+
+class StatePolicy:
+    required_obs = ("state", "env_state")
+
+
+def test_the_env_is_made_as_the_harness_makes_it_for_the_policy():
+    # an image policy gets the frame size it was trained on and the pixels; a state policy
+    # nothing rendered; the user's kwargs win over the policy's
+    assert gripper_timing.env_kwargs_of(SmallImagePolicy(), {}) == {
+        "image_size": 96, "obs_mode": "pixels"}
+    assert gripper_timing.env_kwargs_of(StatePolicy(), {}) == {"obs_mode": "state"}
+    assert gripper_timing.env_kwargs_of(SmallImagePolicy(), {"image_size": 64}) == {
+        "image_size": 64, "obs_mode": "pixels"}
