@@ -27,8 +27,8 @@ import numpy as np
 from offline_action_error import begin_episode, parse_model, read_demos  # a sibling
 
 import reactvla_bench  # noqa: F401
+from reactvla_bench.build import with_policy_needs
 from reactvla_bench.cli import parse_key_values
-from reactvla_bench.envs.schema import obs_mode_for
 from reactvla_bench.policies.base import traits_of
 from reactvla_bench.registry import make_policy
 
@@ -39,15 +39,10 @@ def first_below(readings: np.ndarray, threshold: float) -> int | None:
 
 
 def env_kwargs_of(policy, user: dict) -> dict:
-    """gym.make arguments as the harness builds them (``build.env_kwargs_for``): the user's,
-    then what the policy asks for (an image policy's frame size), then the observation mode
-    its inputs need, so that an image policy sees the frames it was trained on."""
-    traits = traits_of(policy)
-    kwargs = dict(user)
-    for key, value in traits.env_kwargs.items():
-        kwargs.setdefault(key, value)
-    kwargs.setdefault("obs_mode", obs_mode_for(traits.required_obs))
-    return kwargs
+    """gym.make arguments as the harness builds them: the user's, completed with the
+    policy's needs (an image policy's frame size and obs_mode), so that an image policy sees
+    the frames it was trained on."""
+    return with_policy_needs(user, traits_of(policy))
 
 
 def rollout(policy, env, demo: dict, env_id: str, instruction: str, steps: int,

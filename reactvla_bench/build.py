@@ -9,6 +9,7 @@ import importlib
 import inspect
 import json
 import re
+from collections.abc import Iterable
 from typing import Any
 
 import gymnasium as gym
@@ -84,12 +85,19 @@ def env_kwargs_for(plan: Plan, episode: Episode, traits: PolicyTraits) -> dict[s
         kwargs.setdefault("render_mode", "rgb_array")
     if not plan.suite.schema:  # another package's env: its own observations
         return kwargs
-    for key, value in traits.env_kwargs.items():  # e.g. the image size
+    # the recording shows every camera
+    return with_policy_needs(kwargs, traits, {"images", "state"} if config.rerun_dir else ())
+
+
+def with_policy_needs(kwargs: dict[str, Any], traits: PolicyTraits,
+                      extra_keys: Iterable[str] = ()) -> dict[str, Any]:
+    """``kwargs`` (an env of the observation schema) completed with what the policy asks for:
+    its ``env_kwargs`` (e.g. the image size), then an obs_mode that provides its
+    ``required_obs`` and ``extra_keys`` and renders nothing more; what ``kwargs`` sets wins."""
+    kwargs = dict(kwargs)
+    for key, value in traits.env_kwargs.items():
         kwargs.setdefault(key, value)
-    keys = set(traits.required_obs)
-    if config.rerun_dir:
-        keys |= {"images", "state"}  # the recording shows every camera
-    kwargs.setdefault("obs_mode", obs_mode_for(keys))
+    kwargs.setdefault("obs_mode", obs_mode_for(set(traits.required_obs) | set(extra_keys)))
     return kwargs
 
 
