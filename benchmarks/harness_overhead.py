@@ -64,11 +64,14 @@ def main() -> None:
     timings = {name: Timing(executor=name, latency="" if name == "sync" else args.latency)
                for name in args.executors}
     totals = {name: [0.0, 0.0, 0.0, 0] for name in timings}  # wall, step, infer, steps
-    for timing in timings.values():
-        run_episode(env, policy, args.env, 0, timing)  # warm-up
+    # built once and reset each episode, as the runner does (build.Player)
+    executors = {name: timing.executor_spec.build() for name, timing in timings.items()}
+    for name, timing in timings.items():
+        run_episode(env, policy, args.env, 0, timing, executor=executors[name])  # warm-up
     for episode in range(args.episodes):
         for name, timing in timings.items():
-            outcome = run_episode(env, policy, args.env, episode, timing)
+            outcome = run_episode(env, policy, args.env, episode, timing,
+                                  executor=executors[name])
             total = totals[name]
             total[0] += outcome.wall_s
             total[1] += outcome.env_step_s

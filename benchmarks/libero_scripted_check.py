@@ -13,7 +13,7 @@ which the fingers close. One line per (task, initial state).
 Its policy form, for the harness (``--policy scripted`` on the LIBERO ids), is
 ``reactvla_bench/envs/libero_wrappers/experts.py``'s ``PickPlaceExpert``: the same phases,
 but A and B re-read from the observation at every call (so it re-aims after the
-``displace`` disturbance), a descent cut at 25 steps, and an arm model for chunks.
+``displace`` disturbance), a descent cut at 40 steps, and an arm model for chunks.
 """
 
 from __future__ import annotations

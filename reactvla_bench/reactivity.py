@@ -56,7 +56,7 @@ from .leaderboard import (
     short_names,
 )
 from .stats import paired_bootstrap, wilson_interval
-from .summary import aggregate, is_reference
+from .summary import aggregate, disturbance_label, is_reference
 
 BUDGET_SHARE = 0.9  # the budget: the score stays at or above 90 % of the sync score
 BOOTSTRAP = 2000  # resamples of the budget's and the paired differences' intervals
@@ -185,10 +185,24 @@ def _point_of(row: Mapping[str, str]) -> tuple[str, float] | None:
     return None
 
 
-def _method_label(rows: list[Mapping[str, str]]) -> str:
-    """The method's label as the other tables write it, without the timing."""
-    detimed = [{**row, **SYNC_TIMING} for row in rows]
-    return aggregate(detimed)[0].method
+def _group_key(row: Mapping[str, str]) -> tuple:
+    """What makes a method: every setting but the timing (the curves' axis)."""
+    return (row["env_id"], row["policy"], row.get("checkpoint") or "",
+            row.get("checkpoint_digest") or "", row.get("policy_kwargs") or "",
+            row.get("env_kwargs") or "", row.get("max_steps") or "", row.get("protocol") or "",
+            disturbance_label(row))
+
+
+def _method_labels(rows: Sequence[Mapping[str, str]]) -> dict[tuple, str]:
+    """Each method's label (by ``_group_key``) as the other tables write it, without the
+    timing; methods whose labels would coincide are told apart as ``aggregate`` does (a
+    dynamic task played with and without its disturbance, for instance)."""
+    first: dict[tuple, Mapping[str, str]] = {}
+    for row in rows:
+        first.setdefault(_group_key(row), {**row, **SYNC_TIMING})
+    keys = list(first)
+    return dict(zip(keys, (agg.method for agg in aggregate([first[k] for k in keys])),
+                    strict=True))
 
 
 def curves(rows: Sequence[Mapping[str, str]]) -> tuple[list[Curve], dict[tuple, Estimate]]:
@@ -209,14 +223,12 @@ def _curves(rows: Sequence[Mapping[str, str]]):
     of every method, and the sync scores per seed by (env, method)."""
     groups: dict[tuple, list[Mapping[str, str]]] = {}
     for row in rows:
-        key = (row["env_id"], row["policy"], row.get("checkpoint_digest") or "",
-               row.get("policy_kwargs") or "", row.get("env_kwargs") or "",
-               row.get("max_steps") or "", row.get("protocol") or "")
-        groups.setdefault(key, []).append(row)
+        groups.setdefault(_group_key(row), []).append(row)
+    labels = _method_labels(rows)
     result, sync, who, per_seed = [], {}, {}, {}
-    for members in groups.values():
+    for key, members in groups.items():
         env_id = members[0]["env_id"]
-        method = _method_label(members)
+        method = labels[key]
         column, success = score_column(members)
         chosen = members[0].get("_metric")  # reactivity_table's metric, where it is given
         if chosen == "success":
@@ -405,11 +417,12 @@ def reactivity_cells(rows: Sequence[Mapping[str, str]], reference: str = REFEREN
                          "(reactvla-bench sweep --latency-ms ... or --delay-steps ...)")
     cells_of: dict[tuple, list[Mapping[str, str]]] = {}
     methods = {c.method: c for c in found}
+    labels = _method_labels(rows)
     for row in rows:
         point = _point_of(row)
         if point is None:
             continue
-        key = (row["env_id"], _method_label([row]), executor_label(row), point)
+        key = (row["env_id"], labels[_group_key(row)], executor_label(row), point)
         cells_of.setdefault(key, []).append(row)
     columns = [Column("Method", None), Column("Env", None, group=True),
                Column("Executor", None), Column("Delay", None), Column("Success (%)", HIGHER, 1),

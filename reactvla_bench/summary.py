@@ -60,6 +60,16 @@ def env_label(row: Mapping[str, str]) -> str:
     return ", ".join(f"{key}={value}" for key, value in kwargs.items() if key != "task_id")
 
 
+def disturbance_label(row: Mapping[str, str]) -> str:
+    """The kind of a row's planned disturbance (``jump``, ``displace``...), '' for none: the
+    realisations differ by seed, the kind is the setting."""
+    try:
+        planned = json.loads(row.get("disturbance") or "null")
+    except json.JSONDecodeError:
+        return "unreadable"
+    return str(planned.get("kind", "")) if isinstance(planned, dict) else ""
+
+
 # The built-in reference policies, for rows written before the ``reference`` column existed.
 BUILTIN_REFERENCES = frozenset({"hold", "random", "scripted", "replay"})
 
@@ -135,6 +145,7 @@ class Aggregate:
     # (best per-step reward, the first step it came) of each episode that records both
     best_steps: tuple[tuple[float, int], ...] = ()
     term_steps: dict[str, float] = field(default_factory=dict)  # mean steps per term
+    disturbance: str = ""  # the kind of the episodes' planned disturbance ('' for none)
     distinction: str = ""  # set by aggregate() where the label alone would be ambiguous
     seeds_pooled: int = 0  # with pool_seeds: how many checkpoints (training seeds) pooled
 
@@ -180,7 +191,8 @@ def seed_pool(checkpoint: str) -> str:
 
 def aggregate(rows: list[Mapping[str, str]], pool_seeds: bool = False) -> list[Aggregate]:
     """One aggregate per setting that changes results (env, policy, checkpoint and its
-    digest, policy overrides, env arguments, step limit, timing, protocol), in first-seen
+    digest, policy overrides, env arguments, step limit, timing, protocol, the kind of
+    disturbance), in first-seen
     order; the tasks of an env of several tasks pool into one. With ``pool_seeds``, the
     checkpoints of one training run family (``seed_pool``: ``ck/reactvla-state-s0``,
     ``-s1``, ... and their snapshots) pool into one entry, labelled with the family and
@@ -193,11 +205,11 @@ def aggregate(rows: list[Mapping[str, str]], pool_seeds: bool = False) -> list[A
             checkpoint, digest = seed_pool(checkpoint), ""
         key = (row["env_id"], row["policy"], checkpoint, kwargs_label(row),
                timing_label(row), row.get("protocol") or "", row.get("max_steps") or "",
-               env_label(row), digest)
+               env_label(row), digest, disturbance_label(row))
         groups.setdefault(key, []).append(row)
     result = []
     for (env_id, policy, checkpoint, kwargs, timing, protocol, max_steps, env_settings,
-         digest), members in groups.items():
+         digest, disturbance), members in groups.items():
         rewards = _floats(members, "cumulative_reward")
         successes = sum(int(row["success"]) for row in members)
         at_end = [int(row["success_at_end"]) for row in members if row.get("success_at_end")]
@@ -213,7 +225,7 @@ def aggregate(rows: list[Mapping[str, str]], pool_seeds: bool = False) -> list[A
         result.append(Aggregate(
             env_id=env_id, policy=policy, checkpoint=checkpoint, kwargs=kwargs, timing=timing,
             protocol=protocol, max_steps=max_steps, env_settings=env_settings,
-            checkpoint_digest=digest, episodes=len(members),
+            checkpoint_digest=digest, disturbance=disturbance, episodes=len(members),
             errors=sum(1 for row in members if row.get("error")),
             reward_mean=mean, reward_std=std, successes=successes,
             success_ci=wilson_interval(successes, len(members)),
@@ -276,7 +288,8 @@ def _relate_to_expert(aggregates: list[Aggregate]) -> None:
 def _distinguish(aggregates: list[Aggregate]) -> None:
     """Entries of one env whose labels would be the same (same policy, checkpoint name,
     overrides, timing, protocol) but whose other settings differ get those settings added
-    to their labels: the step limit, the env's arguments, the checkpoint's digest."""
+    to their labels: the step limit, the env's arguments, the checkpoint's digest, the kind
+    of disturbance."""
     by_label: dict[tuple[str, str], list[Aggregate]] = {}
     for agg in aggregates:
         by_label.setdefault((agg.env_id, agg.method), []).append(agg)
@@ -285,7 +298,8 @@ def _distinguish(aggregates: list[Aggregate]) -> None:
             continue
         for name, show in (("max_steps", lambda v: f" [{v or 'full'} steps]"),
                            ("env_settings", lambda v: f" {{{v or 'defaults'}}}"),
-                           ("checkpoint_digest", lambda v: f" #{v[:6] or 'none'}")):
+                           ("checkpoint_digest", lambda v: f" #{v[:6] or 'none'}"),
+                           ("disturbance", lambda v: f" [{v or 'no'} disturbance]")):
             if len({getattr(agg, name) for agg in group}) > 1:
                 for agg in group:
                     agg.distinction += show(getattr(agg, name))

@@ -39,6 +39,18 @@ assert reactvla_bench.__version__
 
 
 @pytest.fixture(scope="module")
+def libero():
+    """The LIBERO package as the suite loads it; a test that needs it is skipped where it
+    is not installed (``.ci/run`` installs it)."""
+    from reactvla_bench.envs.libero_wrappers import loader
+
+    try:
+        return loader.libero()
+    except ImportError as error:
+        pytest.skip(str(error))
+
+
+@pytest.fixture(scope="module")
 def learned_checkpoints(tmp_path_factory):
     """Tiny checkpoints of the three learned policies, a few steps on two demos of
     RoboIMI-Transfer-v0 (the batching tests')."""

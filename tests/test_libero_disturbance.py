@@ -13,7 +13,6 @@ import gymnasium as gym
 import numpy as np
 import pytest
 
-from reactvla_bench.envs.libero_wrappers import loader
 from reactvla_bench.envs.libero_wrappers.disturbances import DISPLACE
 from reactvla_bench.errors import SettingError
 from reactvla_bench.registry import suite_for
@@ -69,15 +68,40 @@ def test_the_libero_ids_are_undisturbed_unless_a_run_asks():
                    for e in episodes)
 
 
+def test_the_expert_backs_up_when_the_object_moves_not_when_the_hand_overshoots():
+    """The descent's back-up rule on hand-made observations: the hand 3 cm off the bowl's
+    grasp point (a delayed loop's overshoot) keeps descending; the bowl moved 3 cm since
+    the descent began sends the hand back above it."""
+    from types import SimpleNamespace
+
+    from reactvla_bench.envs.libero_wrappers.experts import (
+        ABOVE,
+        GRASP_OFFSET,
+        PickPlaceExpert,
+        layout_from_objects,
+    )
+
+    layout = layout_from_objects((BOWL, PLATE))
+    task = SimpleNamespace(env_id=ENV, instruction="put the bowl on the plate", extras={})
+    expert = PickPlaceExpert()
+    expert._scenes[(task.env_id, task.instruction)] = ((BOWL, PLATE), layout)  # no BDDL read
+    expert.reset(task)
+    bowl, plate = np.array([0.0, 0.1, 0.9]), np.array([0.2, -0.1, 0.9])
+
+    def observe(hand, bowl_at, step):
+        env_state = np.zeros(max(stop for _, stop in layout.values()))
+        env_state[slice(*layout[f"{BOWL}_pos"])] = bowl_at
+        env_state[slice(*layout[f"{PLATE}_pos"])] = plate
+        expert.act({"state": np.r_[hand, np.zeros(5)], "env_state": env_state}, step)
+        return expert.phase
+
+    grasp = bowl + GRASP_OFFSET
+    assert observe(grasp + [0.0, 0.0, ABOVE], bowl, 0) == "descend"  # over it: down
+    assert observe(grasp + [0.03, 0.0, 0.05], bowl, 1) == "descend"  # overshoot: on down
+    assert observe(grasp + [0.0, 0.0, 0.05], bowl + [0.0, 0.03, 0.0], 2) == "above"
+
+
 # --------------------------------------------------------------------------- LIBERO
-
-@pytest.fixture(scope="module")
-def libero():
-    try:
-        return loader.libero()
-    except ImportError as error:
-        pytest.skip(str(error))
-
 
 @pytest.fixture(scope="module")
 def env(libero):

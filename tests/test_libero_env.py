@@ -14,7 +14,6 @@ import gymnasium as gym
 import numpy as np
 import pytest
 
-from reactvla_bench.envs.libero_wrappers import loader
 from reactvla_bench.envs.libero_wrappers.env import (
     CAMERAS,
     libero_image,
@@ -23,14 +22,6 @@ from reactvla_bench.envs.libero_wrappers.env import (
 from reactvla_bench.results import read_rows
 
 SIZE = 64
-
-
-@pytest.fixture(scope="module")
-def libero():
-    try:
-        return loader.libero()
-    except ImportError as error:
-        pytest.skip(str(error))
 
 
 def test_quat2axisangle_is_robosuites(libero):

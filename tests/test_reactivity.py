@@ -175,3 +175,21 @@ def test_the_cells_table_pairs_each_executor_with_async_at_the_same_delay_and_s(
     assert by["hold:s=d"]["Hold (%)"].value == pytest.approx(25.0)
     assert by["hold:s=d"]["Infeasible (%)"] == 100.0 and by["rtc:s=d"]["Infeasible (%)"] == 0
     assert by["rtc:s=d"]["Reaction (steps)"] == "3"
+
+
+def test_a_task_played_with_and_without_its_disturbance_is_two_methods():
+    """The disturbed and undisturbed rows of one policy never pool: two curves, two labels,
+    and each cell's success counts its own rows only (disturbed: seeds 0, 1 of 4 won;
+    undisturbed: all 4)."""
+    from reactvla_bench.reactivity import reactivity_cells
+
+    jump = '{"kind": "jump", "step": 45, "dx": 0.04, "dy": 0.0}'
+    rows = [row("RoboIMI-PickJump-v1", "flow", "async:s=d", "steps:2", seed, 0.0,
+                success=seed < 2 if planned else True, disturbance=planned)
+            for planned in (jump, "") for seed in range(4)]
+    found, _ = curves(rows)
+    assert sorted(c.method for c in found) == ["flow [jump disturbance]",
+                                               "flow [no disturbance]"]
+    table = reactivity_cells(rows)
+    success = {r.method: r.cells[3].value for r in table.rows}
+    assert success == {"flow [jump disturbance]": 50.0, "flow [no disturbance]": 100.0}

@@ -319,6 +319,23 @@ def test_reaction_steps_on_a_hand_made_command_sequence(make_env):
     assert suite.reaction_steps(env, track, commands, 0) is None
 
 
+@pytest.mark.parametrize("env_id", [PICK, "RoboIMI-PegSocket-v1"])
+def test_the_batched_tool_chain_is_mujocos_forward_kinematics(make_env, env_id):
+    """``ToolChain.positions`` (all steps at once, for the reaction time) against
+    ``mj_kinematics`` through ``ArmKinematics.forward``, for both arms at random joint
+    angles within their limits: a turn about the wrong axis or in the wrong order fails it by centimetres."""
+    from reactvla_bench.envs.roboimi.kinematics import ArmKinematics
+
+    env = make_env(env_id, obs_mode="state")
+    env.reset(seed=0)
+    rng = np.random.default_rng(5)
+    for arm in ("left", "right"):
+        reference = ArmKinematics(env.unwrapped.model, arm)
+        q = rng.uniform(reference.lower, reference.upper, size=(12, 7))
+        expected = np.array([reference.forward(row)[0] for row in q])
+        np.testing.assert_allclose(env.unwrapped.tool_positions(arm, q), expected, atol=1e-9)
+
+
 def test_the_reaction_waits_for_the_delay():
     """Through the harness: a chunk cannot turn before it arrives, so the reaction at a
     delay of 8 steps is at least 8, and later than at none; plan-once never reacts."""

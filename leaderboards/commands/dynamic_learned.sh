@@ -16,15 +16,17 @@
 #   - gate: sync success on 3000..3099 first; below 20 % the executor comparison is labelled
 #     uninformative in the note.
 # Everything resumes: trainings from their checkpoints, runs from their rows. Run from the
-# repository root; TASKS="PickJump" ... & TASKS="Catch" ... with OMP_NUM_THREADS=1 uses two
-# cores. Checkpoints go to ck/dynamic/<task>/.
+# repository root; TASKS="PickJump" ... & TASKS="PegMoving" ... with OMP_NUM_THREADS=1 uses
+# two cores. Checkpoints go to ck/dynamic/<task>/. The tasks: Pick-Jump (the box jumps before
+# the grasp) and Peg-Moving (the socket moves all episode: the one task whose expert loses
+# success within d <= 4, README "Dynamic tasks").
 set -euo pipefail
 source "$(dirname "$0")/common.sh"  # selected
 steps=${STEPS:-8000}
 episodes=${EPISODES:-100}
 state=(--env-kwargs obs_mode=state)
 mkdir -p demos/dynamic leaderboards/curves
-for task in ${TASKS:-PickJump Catch}; do
+for task in ${TASKS:-PickJump PegMoving}; do
   env=RoboIMI-$task-v1
   out=leaderboards/dynamic_learned_$task.csv
   [ -f "demos/dynamic/$task.hdf5" ] || reactvla-bench collect --env "$env" --episodes 100 \

@@ -6,8 +6,8 @@ lift, over B, down, open, up. It reads the end effector from ``obs["state"]`` an
 B's positions from ``obs["env_state"]`` at every call, so a target that moves (the
 ``displace`` disturbance) is re-aimed at from the next observation on:
 
-* before the grasp its goal follows A, and where A has moved more than ``REAIM_XY`` away
-  from under a descending hand the hand rises above A's new place first;
+* before the grasp its goal follows A, and where A has moved more than ``REAIM_XY`` since
+  the hand started down to it the hand rises above A's new place first;
 * a grasp that came away empty (A still on the table, the hand well above it) opens the
   gripper and starts again, at most ``ATTEMPTS`` times.
 
@@ -49,9 +49,10 @@ LIFT = 0.15  # m the grasp is lifted; B's approach height
 PLACE = 0.06  # m over B's grasp point where A is released
 TOLERANCE = 0.005  # m: a move is done within this distance (libero_scripted_check.py)
 MOVE_LIMIT = 60  # steps a move may take (libero_scripted_check.py)
-DESCEND_LIMIT = 25  # steps of the descent: the hand reaches the rim in about 12 and stops
+DESCEND_LIMIT = 40  # steps of the descent: the hand reaches the rim in about 12 (closed loop,
+# no delay) and stops there; a delayed loop needs longer (benchmarks/libero_reactivity.py)
 CLOSE_STEPS, OPEN_STEPS, REST_STEPS = 15, 15, 20  # libero_scripted_check.py's holds
-REAIM_XY = 0.02  # m: A this far (x, y) from under the descending hand sends it back up
+REAIM_XY = 0.02  # m: A moved this far (x, y) since the descent began sends the hand back up
 LIFTED = 0.03  # m: A risen less than this, with the hand EMPTY_GAP over it: grasp missed
 EMPTY_GAP = 0.08  # m
 ATTEMPTS = 3  # grasps at most
@@ -139,6 +140,7 @@ class PickPlaceExpert:
             "synced": None,  # the observation step the plan was last synced at
             "fresh": False,  # whether this call's observation is current
             "grasp": None, "grasp_z": None, "goal": None,
+            "aim": None,  # A's (x, y) when the descent began
         }
 
     def snapshot(self) -> dict:
@@ -221,8 +223,7 @@ class PickPlaceExpert:
         state = self._state
         name, _, limit = PHASES[state["phase"]]
         eef = state["eef"]
-        if name == "descend" and state["fresh"] and \
-                np.linalg.norm((goal - eef)[:2]) > REAIM_XY:
+        if name == "descend" and state["fresh"] and self._moved():
             return True  # A moved from under the hand: _advance sends it back up
         if name in ("over", "lower") and state["fresh"] and self._missed():
             return True
@@ -231,6 +232,13 @@ class PickPlaceExpert:
         if state["count"] >= limit:
             return True
         return goal is not None and np.linalg.norm(goal - eef) < TOLERANCE
+
+    def _moved(self) -> bool:
+        """A has moved more than ``REAIM_XY`` (x, y) since the hand started down to it (the
+        hand's own tracking error does not count: under a delay it overshoots)."""
+        state = self._state
+        return bool(np.linalg.norm(state["objects"][self.source][:2] - state["aim"])
+                    > REAIM_XY)
 
     def _missed(self) -> bool:
         """On a current observation: A has not risen with the hand (an empty grasp)."""
@@ -245,13 +253,13 @@ class PickPlaceExpert:
         following = {"above": "descend", "descend": "close", "close": "lift", "lift": "over",
                      "over": "lower", "lower": "release", "release": "retreat",
                      "retreat": "rest", "rest": "done", "reopen": "above"}[name]
-        if name == "descend" and state["fresh"]:
-            goal = self._goal()
-            if np.linalg.norm((goal - state["eef"])[:2]) > REAIM_XY:
-                following = "above"  # re-aim: rise over A's new place first
+        if name == "descend" and state["fresh"] and self._moved():
+            following = "above"  # re-aim: rise over A's new place first
         if name in ("over", "lower") and state["fresh"] and self._missed():
             following = "reopen"
             state["attempts"] += 1
+        if following == "descend":  # where A was when the hand started down
+            state["aim"] = state["objects"][self.source][:2].copy()
         if following == "close":  # the grasp: where the lift starts from, and A's height
             state["grasp"] = state["objects"][self.source] + GRASP_OFFSET
             state["grasp_z"] = float(state["objects"][self.source][2])

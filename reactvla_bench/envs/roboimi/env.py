@@ -15,7 +15,7 @@ from ..schema import OBS_MODES, check_obs_mode
 from .catch import CatchTask
 from .contacts import ContactPairs
 from .jump import PickJumpTask, TransferJumpTask
-from .kinematics import ARM_JOINTS
+from .kinematics import ARM_JOINTS, ToolChain
 from .peg_moving import PegMovingTask
 from .peg_socket import PegSocketTask
 from .rendering import CameraRenderer
@@ -369,6 +369,14 @@ class RoboIMIEnv(gym.Env, EzPickle):
         self.disturbance = disturbance
         self._disturb_at = -1 if disturbance is None else int(disturbance["step"])
         self._kinematic = self.task.kinematic(disturbance)
+
+    def tool_positions(self, arm: str, q: np.ndarray) -> np.ndarray:
+        """The tool-centre-point positions (N, 3) of ``arm`` at its joint angles ``q`` (N, 7),
+        all at once (``kinematics.ToolChain``, built on first use and kept)."""
+        chains = self.__dict__.setdefault("_tool_chains", {})
+        if arm not in chains:
+            chains[arm] = ToolChain(self.model, arm)
+        return chains[arm].positions(q)
 
     def hold_action(self) -> np.ndarray:
         """The action that keeps the current commands: what the robot does while it waits

@@ -28,6 +28,69 @@ def orientation_error(current: np.ndarray, target: np.ndarray) -> np.ndarray:
     return current @ error_local
 
 
+def rotate_about(points: np.ndarray, axis: np.ndarray, angles: np.ndarray) -> np.ndarray:
+    """``points`` (N, 3), each turned by its angle of ``angles`` (N,) about the unit ``axis``
+    (3,) through the origin: Rodrigues' formula, v cos(a) + (k x v) sin(a) + k (k . v)
+    (1 - cos(a))."""
+    k = np.asarray(axis, dtype=float)
+    cross = np.array([[0.0, -k[2], k[1]], [k[2], 0.0, -k[0]], [-k[1], k[0], 0.0]])
+    cos, sin = np.cos(angles)[:, None], np.sin(angles)[:, None]
+    along = np.outer(points @ k, k)
+    return along + (points - along) * cos + (points @ cross.T) * sin
+
+
+class ToolChain:
+    """Forward kinematics of one arm's tool-centre point for many joint vectors at once.
+
+    The reaction time (``suite.RoboIMISuite.reaction_steps``) reads the commanded tool
+    position of every step after a disturbance; one ``mj_kinematics`` per step costs more
+    than the harness may spend. This composes, in NumPy and for all steps together, the same
+    chain ``mj_kinematics`` walks body by body (MuJoCo documentation, "Computation": a body's
+    frame is its parent's moved by the body's fixed offset, then turned by each hinge about
+    its axis through its anchor): from the world to the arm's ``tcp`` site, through the
+    arm's seven hinges and nothing else. ``tests/test_kinematics.py`` holds it to
+    ``ArmKinematics.forward``.
+    """
+
+    def __init__(self, model: mujoco.MjModel, arm: str):
+        columns = {model.joint(f"{arm}/{name}").id: i for i, name in enumerate(ARM_JOINTS)}
+        site = model.site(f"{arm}/tcp")
+        self.site_pos = model.site_pos[site.id].copy()
+        links = []
+        body = int(model.site_bodyid[site.id])
+        while body != 0:
+            hinges = []
+            for joint in range(model.body_jntadr[body],
+                               model.body_jntadr[body] + model.body_jntnum[body]):
+                if model.jnt_type[joint] != mujoco.mjtJoint.mjJNT_HINGE or joint not in columns:
+                    raise ValueError(f"{model.joint(joint).name}: the chain to {arm}/tcp moves "
+                                     f"only through the arm's hinges {ARM_JOINTS}")
+                hinges.append((columns[joint], model.jnt_pos[joint].copy(),
+                               model.jnt_axis[joint].copy()))
+            rotation = np.empty(9)
+            mujoco.mju_quat2Mat(rotation, model.body_quat[body])
+            rotation = rotation.reshape(3, 3)
+            links.append((model.body_pos[body].copy(),
+                          None if np.array_equal(rotation, np.eye(3)) else rotation, hinges))
+            body = int(model.body_parentid[body])
+        self.links = links[::-1]  # from the world down
+
+    def positions(self, q: np.ndarray) -> np.ndarray:
+        """Tool-centre-point positions (N, 3) at the joint angles ``q`` (N, 7). The site's
+        point is carried from the tip up, frame by frame into its parent's (hinges last to
+        first within a body), so that only points turn, never stacks of matrices."""
+        q = np.asarray(q, dtype=float).reshape(-1, len(ARM_JOINTS))
+        point = np.broadcast_to(self.site_pos, (len(q), 3))
+        for offset, turn, hinges in reversed(self.links):
+            for column, anchor, axis in reversed(hinges):
+                point = anchor + rotate_about(point - anchor, axis, q[:, column])
+            if turn is not None:
+                point = point @ turn.T
+            if offset.any():
+                point = point + offset
+        return point
+
+
 class ArmKinematics:
     """FK/IK of the arm named ``arm`` ("left" or "right") of a RoboIMI model."""
 

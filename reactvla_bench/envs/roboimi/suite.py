@@ -103,15 +103,10 @@ class RoboIMISuite(Suite):
         direction /= np.linalg.norm(direction)
         if not 0 <= step < len(commands):
             return None
-        from .kinematics import ArmKinematics  # MuJoCo is loaded: the env is being played
-
-        arm = ArmKinematics(env.unwrapped.model, "right")
-        origin = arm.forward(np.asarray(commands[step][8:15], dtype=float))[0][:2]
-        for t in range(step, len(commands)):
-            moved = arm.forward(np.asarray(commands[t][8:15], dtype=float))[0][:2] - origin
-            if float(moved @ direction) >= threshold:
-                return t - step
-        return None
+        arm = np.asarray(commands[step:], dtype=float)[:, 8:15]  # the right arm's joints
+        tool = env.unwrapped.tool_positions("right", arm)[:, :2]
+        hit = np.flatnonzero((tool - tool[0]) @ direction >= threshold)
+        return int(hit[0]) if hit.size else None
 
     def layouts(self) -> list[Layout]:
         """A table per version: v0 and v1 scores are not comparable with each other. Nor
