@@ -179,7 +179,7 @@ class Player:
                             self.traits.num_parameters, self.traits.reference)
         recorder = recorder_for(config, env, episode)
         outcome = run_episode(env, self.policy, config.env_id, episode.seed, config.timing,
-                              recorder, episode.reset_options, hold=self.plan.suite.hold_action,
+                              recorder, episode.reset_options, suite=self.plan.suite,
                               traits=self.traits, step_cap=episode.step_limit,
                               executor=self.executor)
         return make_row(self.plan, episode, outcome, self.traits.num_parameters,

@@ -178,6 +178,7 @@ class EpisodeOutcome:
     motion: dict[str, Any] = field(default_factory=dict)
     disturbance_step: int | None = None  # the step info["disturbance"] came at
     reaction_steps: int | None = None  # steps until the commands turned to the disturbance
+    reacted: bool | None = None  # whether they did; None where the suite cannot tell
 
 
 def check_chunk(chunk: Any, action_shape: tuple[int, ...],
@@ -223,26 +224,26 @@ def run_episode(env: Any, policy: Any, env_id: str, seed: int, timing: Timing,
                 recorder: Recorder | None = None, reset_options: dict | None = None, *,
                 hold: HoldAction | None = None, traits: PolicyTraits | None = None,
                 step_cap: int | None = None, executor: Executor | None = None,
-                joints: Any = None) -> EpisodeOutcome:
+                joints: Any = None, suite: Any = None) -> EpisodeOutcome:
     """Roll ``policy`` out for one episode of ``env`` from ``reset(seed=seed,
-    options=reset_options)``. ``hold`` is what the robot is sent at a step with no new
-    command (default: the hold action of ``env_id``'s suite); ``traits`` the policy's
-    (default: read from it now); ``executor`` the one ``timing`` names, built once by the
-    caller (default: built now); ``joints`` the action indices the motion metrics measure
-    (default: the suite's ``command_joints``). An env that has not ended the episode after
-    ``step_cap``
-    steps (default ``DEFAULT_STEP_CAP``) is stopped there, with an error.
+    options=reset_options)``. ``suite`` is ``env_id``'s (default: looked up now): it gives
+    the hold action, the joints the motion metrics measure and the reaction time, unless
+    ``hold`` (what the robot is sent at a step with no new command) or ``joints`` (the
+    action indices of the boundary jump and the jerk) are given. ``traits`` are the
+    policy's (default: read from it now); ``executor`` the one ``timing`` names, built once
+    by the caller (default: built now). An env that has not ended the episode after
+    ``step_cap`` steps (default ``DEFAULT_STEP_CAP``) is stopped there, with an error.
 
     Never raises for a policy's or env's misbehaviour, ``SystemExit`` included: the episode
     ends and ``error`` says why. Only ``KeyboardInterrupt`` (Ctrl-C) goes through.
     """
-    if hold is None or joints is None:
+    if suite is None:
         from .registry import suite_for
 
         suite = suite_for(env_id)
-        hold = hold or suite.hold_action
-        if joints is None:
-            joints = getattr(suite, "command_joints", lambda env_id: None)(env_id)
+    hold = hold or suite.hold_action
+    if joints is None:
+        joints = getattr(suite, "command_joints", lambda env_id: None)(env_id)
     if traits is None:
         traits = traits_of(policy)
     if executor is None:
@@ -427,13 +428,11 @@ def run_episode(env: Any, policy: Any, env_id: str, seed: int, timing: Timing,
     try:
         outcome.executor_stats = executor.stats() if hasattr(executor, "stats") else {}
         outcome.motion = motion_metrics(commands, sources, ages, period, joints)
-        if applied is not None:
-            from .registry import suite_for
-
-            react = getattr(suite_for(env_id), "reaction_steps", None)
-            if react is not None:
-                outcome.reaction_steps = react(env, applied, commands,
-                                               outcome.disturbance_step)
+        measures = getattr(suite, "reacts_to", None)
+        if applied is not None and measures is not None and measures(applied):
+            outcome.reaction_steps = suite.reaction_steps(env, applied, commands,
+                                                          outcome.disturbance_step)
+            outcome.reacted = outcome.reaction_steps is not None
     except Exception as error:  # noqa: BLE001 - a metric never costs the episode its row
         outcome.error = outcome.error or f"metrics raised {type(error).__name__}: {error}"
     outcome.steps = steps

@@ -458,10 +458,11 @@ def reactivity_cells(rows: Sequence[Mapping[str, str]], reference: str = REFEREN
         to_success = _mean([float(row["steps_to_success"] or row["steps"])
                             for row in members])
         reacted = _numbers(members, "reaction_steps")
-        disturbed = [row for row in members if row.get("disturbance_step")]
+        # "never": the suite measured it and the commands did not turn (reacted = 0); a
+        # row that leaves it empty (a suite that cannot tell, an older row) is unknown
+        missed = sum(1 for row in members if row.get("reacted") == "0")
         reaction: Cell = None
-        if disturbed:
-            missed = len(disturbed) - len(reacted)
+        if reacted or missed:
             reaction = (f"{float(np.median(reacted)):.0f}" if reacted else "--") + \
                 (f" ({missed} never)" if missed else "")
         infeasible = 100.0 * sum(1 for row in members if (row.get("infeasible_calls") or
@@ -484,7 +485,8 @@ def reactivity_cells(rows: Sequence[Mapping[str, str]], reference: str = REFEREN
              "control steps; Jump: the command's mean jump where its chunk changes; Jerk: "
              "the RMS jerk of the commanded joints (per s^3); Reaction: the median control "
              "steps from the disturbance until the commands turn towards it (and the "
-             "episodes where they never did); Prefix err.: the mean distance between a "
+             "episodes where they never did), empty where the suite does not measure it; "
+             "Prefix err.: the mean distance between a "
              "new chunk and the old one over the delay; Infeasible: the episodes with a "
              "call whose chunk could not cover its share (d > H - s)."]
     return Table("Reactivity, per cell: success, the paired difference against the "

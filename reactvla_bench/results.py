@@ -79,6 +79,7 @@ SCORES = [  # beside the cumulative reward: scores that compare across horizons 
     "hold_steps", "hold_fraction", "effective_rate_hz", "action_age_mean",
     "boundary_jump_mean", "boundary_jump_max", "jerk_rms", "prefix_error_mean",
     "reaction_steps",  # control steps from a disturbance until the commands turn to it
+    "reacted",  # 1 they did, 0 never in the episode; empty where the suite cannot tell
 ]
 PROVENANCE = [
     "package_version", "git_commit", "mujoco_version", "torch_version", "python_version",
@@ -186,7 +187,7 @@ WHOLE = {"episode", "seed", "steps", "steps_to_success", "inference_calls",
          "init_state_id", "steps_to_max_reward", "executor_version", "chunk_horizon",
          "infeasible_calls", "disturbance_step", "hold_steps",
          "reaction_steps"}  # whole numbers >= 0
-FLAG = {"success", "success_at_end", "reference"}  # 0 or 1
+FLAG = {"success", "success_at_end", "reference", "reacted"}  # 0 or 1
 # finite, of either sign: rewards, and transport time, a difference of two clocks' readings
 SIGNED = {"cumulative_reward", "max_reward", "normalised_return", "transport_ms_mean"}
 NON_NEGATIVE = {"latency_ms_mean", "latency_ms_p50", "latency_ms_p95", "latency_ms_p99",

@@ -428,11 +428,17 @@ class Suite:
         jump, the jerk: ``motion.py``), joints rather than grippers; None: every index."""
         return None
 
+    def reacts_to(self, disturbance: dict) -> bool:
+        """Whether ``reaction_steps`` can tell when the commands turn to ``disturbance``
+        (``info["disturbance"]``); by default to none: the row's reaction is then unknown,
+        not "never"."""
+        return False
+
     def reaction_steps(self, env: gym.Env, disturbance: dict, commands: list,
                        step: int) -> int | None:
         """Control steps from a disturbance (``info["disturbance"]``, applied before step
-        ``step``) until the episode's ``commands`` turn to it; None where the suite cannot
-        tell (by default) or they never do."""
+        ``step``) until the episode's ``commands`` turn to it; None if they never do. Asked
+        only of the disturbances ``reacts_to`` accepts."""
         return None
 
     def expert(self, env_id: str) -> Any:

@@ -251,6 +251,7 @@ def test_the_disturbance_pairs_across_executors_and_latencies(env):
                                   Timing(executor=executor, latency=latency),
                                   reset_options=episode.reset_options)
             assert not outcome.error, outcome.error
+            assert outcome.reacted is None  # LIBERO cannot tell: unknown, not "never"
             k = planned["step"]
             jump = watched.bowl[k + 1] - watched.bowl[k]
             seen.append((outcome.disturbance_step, watched.fired, tuple(np.round(jump, 4))))

@@ -193,3 +193,20 @@ def test_a_task_played_with_and_without_its_disturbance_is_two_methods():
     table = reactivity_cells(rows)
     success = {r.method: r.cells[3].value for r in table.rows}
     assert success == {"flow [jump disturbance]": 50.0, "flow [no disturbance]": 100.0}
+
+
+def test_the_reaction_cell_counts_never_only_where_the_suite_measured_it():
+    """Reaction 3 and 5 steps, one measured "never" (reacted = 0) and one unknown (a
+    suite that cannot tell): median 4, one never. A cell of unknowns alone is empty."""
+    from reactvla_bench.reactivity import reactivity_cells
+
+    measured = [("3", "1"), ("5", "1"), ("", "0"), ("", "")]
+    rows = [row("RoboIMI-PickJump-v1", "flow", "async:s=d", "steps:2", seed, 0.0,
+                reaction_steps=steps, reacted=reacted, disturbance_step="40")
+            for seed, (steps, reacted) in enumerate(measured)]
+    rows += [row("LIBERO-Spatial-v0", "flow", "async:s=d", "steps:2", seed, 0.0,
+                 disturbance_step="15") for seed in range(3)]
+    table = reactivity_cells(rows)
+    titles = [c.title for c in table.columns]
+    reaction = {r.cells[0]: r.cells[titles.index("Reaction (steps)") - 1] for r in table.rows}
+    assert reaction == {"RoboIMI-PickJump-v1": "4 (1 never)", "LIBERO-Spatial-v0": None}

@@ -57,16 +57,16 @@ NON_NEGATIVE_COLUMNS = ["delay_mean", "delay_max", "execute_horizon", "hold_frac
                         "boundary_jump_max", "jerk_rms", "prefix_error_mean"]
 
 
-@pytest.mark.parametrize("column", WHOLE_COLUMNS + NON_NEGATIVE_COLUMNS)
+@pytest.mark.parametrize("column", WHOLE_COLUMNS + NON_NEGATIVE_COLUMNS + ["reacted"])
 def test_each_new_number_column_refuses_a_value_out_of_its_range(tmp_path, column):
     assert column in results.COLUMNS
-    bad = "1.5" if column in WHOLE_COLUMNS else "-0.5"
+    bad = {"reacted": "2"}.get(column, "1.5" if column in WHOLE_COLUMNS else "-0.5")
     path = tmp_path / "r.csv"
     with open(path, "w", newline="") as handle:
         writer = csv.writer(handle)
         writer.writerow(["env_id", "policy", "seed", "cumulative_reward", "success", "steps",
                          column])
-        writer.writerow(["E", "p", 0, 1.0, 1, 10, "2"])
+        writer.writerow(["E", "p", 0, 1.0, 1, 10, "1" if column == "reacted" else "2"])
         writer.writerow(["E", "p", 1, 1.0, 1, 10, bad])
     with pytest.raises(ResultsFileError, match=f"line 3: {column} is"):
         read_rows(path)

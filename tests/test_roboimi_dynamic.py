@@ -346,6 +346,7 @@ def test_the_reaction_waits_for_the_delay():
     assert quick.disturbance_step == slow.disturbance_step == once.disturbance_step
     assert quick.reaction_steps is not None and slow.reaction_steps >= 8
     assert slow.reaction_steps > quick.reaction_steps and once.reaction_steps is None
+    assert quick.reacted and slow.reacted and once.reacted is False  # measured: "never"
 
 
 def test_the_scripted_policy_refuses_a_bad_replan():

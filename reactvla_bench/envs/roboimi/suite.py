@@ -83,6 +83,11 @@ class RoboIMISuite(Suite):
         commanded to be."""
         return env.unwrapped.hold_action()
 
+    def reacts_to(self, disturbance: dict) -> bool:
+        """A ``jump`` or a ``roll``: one event, one direction to turn to (a ``track`` moves
+        from the start)."""
+        return disturbance.get("kind") in ("jump", "roll")
+
     def reaction_steps(self, env: gym.Env, disturbance: dict, commands: list,
                        step: int) -> int | None:
         """Control steps from the disturbance (applied before step ``step``) until the right
