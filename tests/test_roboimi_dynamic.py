@@ -323,7 +323,8 @@ def test_reaction_steps_on_a_hand_made_command_sequence(make_env):
 def test_the_batched_tool_chain_is_mujocos_forward_kinematics(make_env, env_id):
     """``ToolChain.positions`` (all steps at once, for the reaction time) against
     ``mj_kinematics`` through ``ArmKinematics.forward``, for both arms at random joint
-    angles within their limits: a turn about the wrong axis or in the wrong order fails it by centimetres."""
+    angles within their limits: a turn about the wrong axis or in the wrong order fails it
+    by centimetres."""
     from reactvla_bench.envs.roboimi.kinematics import ArmKinematics
 
     env = make_env(env_id, obs_mode="state")
