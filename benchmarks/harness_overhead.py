@@ -6,9 +6,13 @@
 
 Runs the ``hold`` policy (the cheapest possible policy) in ``obs_mode="state"`` through the
 real harness loop (``reactvla_bench.harness.run_episode``) and splits each episode's wall time
-into env steps, inference calls and everything else (reset, queueing, bookkeeping).
+into env steps, env resets, inference calls (with the executor's own work around them:
+RTC's prefix and weights are charged to its calls) and the rest: the harness's queueing,
+bookkeeping and per-episode metrics (``motion.py``, the suite's reaction time).
 Goal (the harness issue): under 2% outside env.step and infer; the reactivity issue asks the
-same with an executor in the loop. With ``--executors`` each executor is measured on the
+same with an executor in the loop and disturbances on (``--env RoboIMI-PickJump-v1``: its
+jump is drawn by the env at each reset). Both shares are printed: with the reset counted
+as the harness's ("+ reset") and without. With ``--executors`` each executor is measured on the
 same episodes, interleaved episode by episode so that a change in the machine's load falls
 on all of them alike; ``--chunk`` makes the policy return chunks (``hold`` repeats its
 command K times).
@@ -63,7 +67,7 @@ def main() -> None:
     policy = ChunkedHold(args.chunk)
     timings = {name: Timing(executor=name, latency="" if name == "sync" else args.latency)
                for name in args.executors}
-    totals = {name: [0.0, 0.0, 0.0, 0] for name in timings}  # wall, step, infer, steps
+    totals = {name: [0.0, 0.0, 0.0, 0.0, 0] for name in timings}  # wall, step, reset, infer, steps
     # built once and reset each episode, as the runner does (build.Player)
     executors = {name: timing.executor_spec.build() for name, timing in timings.items()}
     for name, timing in timings.items():
@@ -75,20 +79,23 @@ def main() -> None:
             total = totals[name]
             total[0] += outcome.wall_s
             total[1] += outcome.env_step_s
-            total[2] += sum(outcome.latencies_s)
-            total[3] += outcome.steps
+            total[2] += getattr(outcome, "env_reset_s", 0.0)  # 0 in versions before it
+            total[3] += sum(outcome.latencies_s)
+            total[4] += outcome.steps
     env.close()
     print(f"# harness overhead, {datetime.now(timezone.utc):%Y-%m-%d %H:%M} UTC, "
           f"{platform.node()}, reactvla-bench {reactvla_bench.__version__}")
     print(f"{args.env}, hold policy (chunk {args.chunk}), obs_mode=state, {args.episodes} "
           f"episodes per executor (latency {args.latency} for all but sync)")
-    print("| executor | steps | wall s | env.step | infer | harness | us per step |")
-    print("|---|---:|---:|---:|---:|---:|---:|")
-    for name, (wall, step, infer, steps) in totals.items():
-        other = wall - step - infer
+    print("| executor | steps | wall s | env.step | env.reset | infer | harness | us per step "
+          "| harness + reset |")
+    print("|---|---:|---:|---:|---:|---:|---:|---:|---:|")
+    for name, (wall, step, reset, infer, steps) in totals.items():
+        other = wall - step - reset - infer
         print(f"| {timings[name].executor} | {steps} | {wall:.2f} | {step / wall:.1%} | "
-              f"{infer / wall:.1%} | {other / wall:.2%} | {1e6 * other / steps:.1f} |")
-    print("harness: the share of wall time outside env.step and infer (goal < 2%)")
+              f"{reset / wall:.1%} | {infer / wall:.1%} | {other / wall:.2%} | "
+              f"{1e6 * other / steps:.1f} | {(other + reset) / wall:.2%} |")
+    print("harness: the share of wall time outside env.step, env.reset and infer (goal < 2%)")
 
 
 if __name__ == "__main__":

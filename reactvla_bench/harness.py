@@ -171,6 +171,7 @@ class EpisodeOutcome:
     # staged reward ("stage") by each stage reached
     term_steps: dict[str, int] = field(default_factory=dict)
     error: str = ""
+    env_reset_s: float = 0.0  # wall seconds of env.reset (the env's work, not the harness's)
     delays: list[int] = field(default_factory=list)  # simulated timing: each call's, in steps
     chunk_horizon: int | None = None  # the longest chunk received
     # the executor's counters (Executor.stats) and the commands' (motion.motion_metrics)
@@ -253,6 +254,7 @@ def run_episode(env: Any, policy: Any, env_id: str, seed: int, timing: Timing,
     raw = env.unwrapped
     try:
         obs, info = env.reset(seed=seed, options=reset_options)
+        outcome.env_reset_s = time.perf_counter() - start
     except KeyboardInterrupt:
         raise
     except BaseException as error:  # noqa: BLE001 - an env that cannot start is a row too

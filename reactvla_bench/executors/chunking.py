@@ -197,19 +197,15 @@ class EnsembleExecutor(Executor):
             origin, chunk = chunks[0]
             self.source, self.age = origin, float(t - origin)
             return chunk[t - origin]
-        live = [(origin, chunk) for origin, chunk in chunks if t - origin < len(chunk)]
-        rows = [chunk[t - origin] for origin, chunk in live]
+        ages = [t - origin for origin, chunk in chunks if t - origin < len(chunk)]
+        rows = np.array([chunk[t - origin] for origin, chunk in chunks
+                         if t - origin < len(chunk)])
         weights = self._weights.get(len(rows))
         if weights is None:
             weights = self._weights[len(rows)] = ensemble_weights(len(rows), self.m)
-        # the action's age: the weighted mean of its predictions' ages
-        self.source = live[-1][0]
-        self.age = float(sum(w * (t - origin) for w, (origin, _) in zip(weights, live,
-                                                                       strict=True)))
-        total = weights[0] * rows[0]
-        for weight, row in zip(weights[1:], rows[1:], strict=True):
-            total += weight * row
-        return total.astype(rows[0].dtype, copy=False)
+        self.source = t - ages[-1]
+        self.age = float(weights @ ages)  # the weighted mean of its predictions' ages
+        return (weights @ rows).astype(rows.dtype, copy=False)
 
 
 def ensemble_weights(count: int, m: float = ACT_M) -> np.ndarray:

@@ -78,17 +78,42 @@ class ToolChain:
     def positions(self, q: np.ndarray) -> np.ndarray:
         """Tool-centre-point positions (N, 3) at the joint angles ``q`` (N, 7). The site's
         point is carried from the tip up, frame by frame into its parent's (hinges last to
-        first within a body), so that only points turn, never stacks of matrices."""
+        first within a body), one coordinate array at a time, so that only points turn,
+        never stacks of matrices; a hinge about a coordinate axis (all of RoboIMI's) turns
+        two coordinates in its plane, any other goes through ``rotate_about``."""
         q = np.asarray(q, dtype=float).reshape(-1, len(ARM_JOINTS))
-        point = np.broadcast_to(self.site_pos, (len(q), 3))
+        cos, sin = np.cos(q), np.sin(q)
+        point = [np.full(len(q), value) for value in self.site_pos]
         for offset, turn, hinges in reversed(self.links):
             for column, anchor, axis in reversed(hinges):
-                point = anchor + rotate_about(point - anchor, axis, q[:, column])
+                moved = anchor.any()
+                if moved:
+                    point = [point[i] - anchor[i] for i in range(3)]
+                plane = _coordinate_plane(axis)
+                if plane is None:
+                    turned = rotate_about(np.stack(point, axis=1), axis, q[:, column])
+                    point = [turned[:, 0], turned[:, 1], turned[:, 2]]
+                else:
+                    i, j, sign = plane
+                    c, s = cos[:, column], sign * sin[:, column]
+                    point[i], point[j] = point[i] * c - point[j] * s, point[i] * s + point[j] * c
+                if moved:
+                    point = [point[i] + anchor[i] for i in range(3)]
             if turn is not None:
-                point = point @ turn.T
-            if offset.any():
-                point = point + offset
-        return point
+                point = [turn[i, 0] * point[0] + turn[i, 1] * point[1] + turn[i, 2] * point[2]
+                         for i in range(3)]
+            point = [point[i] + offset[i] if offset[i] else point[i] for i in range(3)]
+        return np.stack(point, axis=1)
+
+
+def _coordinate_plane(axis: np.ndarray) -> tuple[int, int, float] | None:
+    """For a unit axis along a coordinate (+-x, +-y or +-z): the two coordinates (i, j) it
+    turns, in the right-handed order, and its sign; None for any other axis."""
+    k = np.flatnonzero(axis)
+    if len(k) != 1 or abs(axis[k[0]]) != 1.0:
+        return None
+    k = int(k[0])
+    return (k + 1) % 3, (k + 2) % 3, float(np.sign(axis[k]))
 
 
 class ArmKinematics:
