@@ -313,11 +313,10 @@ def run_episode(env: Any, policy: Any, env_id: str, seed: int, timing: Timing,
     expected = 0
     oracle = getattr(executor, "estimate", "max") == "oracle"
     called_delays = outcome.delays
-    # what each step sent, for the motion metrics (motion.py), kept as cheap appends
-    commands: list[np.ndarray] = []
-    sources: list[int] = []
-    ages: list[float] = []
-    keep_command, keep_source, keep_age = commands.append, sources.append, ages.append
+    # what each step sent, for the motion metrics (motion.py): (command, source, age), one
+    # append a step
+    sent: list[tuple[Any, int, float]] = []
+    keep = sent.append
     longest = 0
     last_action: np.ndarray | None = None
     done = False
@@ -378,12 +377,9 @@ def run_episode(env: Any, policy: Any, env_id: str, seed: int, timing: Timing,
                 raise ExecutorFault(executor, error) from None
             if action is None:  # no command for this step: the robot holds
                 action = hold(env, last_action)
-                keep_source(-1)
-                keep_age(0.0)
-            else:
-                keep_source(executor.source)
-                keep_age(executor.age)
-            keep_command(action)  # chunks are not written to once returned (check_chunk)
+                keep((action, -1, 0.0))
+            else:  # chunks are not written to once returned (check_chunk)
+                keep((action, executor.source, executor.age))
             if steps < busy_until:  # the policy is still thinking: the robot does not wait
                 during += 1
             began = clock()
@@ -396,7 +392,7 @@ def run_episode(env: Any, policy: Any, env_id: str, seed: int, timing: Timing,
                 best = reward
                 outcome.steps_to_max_reward = steps
             terms = info.get("reward_terms")
-            if terms:
+            if terms:  # counted now: an env may reuse its dict from step to step
                 count_terms(outcome.term_steps, terms)
             if info.get("is_success") and not outcome.success:
                 outcome.success = True
@@ -429,6 +425,7 @@ def run_episode(env: Any, policy: Any, env_id: str, seed: int, timing: Timing,
     outcome.chunk_horizon = longest or None
     try:
         outcome.executor_stats = executor.stats() if hasattr(executor, "stats") else {}
+        commands, sources, ages = zip(*sent, strict=True) if sent else ((), (), ())
         outcome.motion = motion_metrics(commands, sources, ages, period, joints)
         measures = getattr(suite, "reacts_to", None)
         if applied is not None and measures is not None and measures(applied):

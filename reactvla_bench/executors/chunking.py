@@ -31,9 +31,10 @@ class HoldExecutor(Executor):
         self._share: int | None = None  # s of the call in flight or last arrived
 
     def wants(self, t: int, expected_delay: int) -> bool:
-        self.settle(t)
         if self._pending is not None:
-            return False
+            self.settle(t)
+            if self._pending is not None:
+                return False
         chunk = self._chunk
         if chunk is not None and t - self._origin < len(chunk) and (
                 self._share is None or t - self._arrived < self._share):
@@ -57,9 +58,10 @@ class HoldExecutor(Executor):
                 self._infeasible += 1
 
     def action(self, t: int) -> np.ndarray | None:
-        self.settle(t)
         if self._pending is not None:
-            return None
+            self.settle(t)
+            if self._pending is not None:
+                return None
         return self.emit(t)
 
 
@@ -176,7 +178,8 @@ class EnsembleExecutor(Executor):
         self._chunks: list[tuple[int, np.ndarray]] = []  # (origin, chunk), oldest first
 
     def wants(self, t: int, expected_delay: int) -> bool:
-        self.settle(t)
+        if self._pending is not None:
+            self.settle(t)
         return self._pending is None
 
     def accept(self, origin: int, chunk: np.ndarray, t: int) -> None:
@@ -257,9 +260,10 @@ class BlendExecutor(Executor):
         self._size = 0  # the length of the chunks (the last one's)
 
     def wants(self, t: int, expected_delay: int) -> bool:
-        self.settle(t)
         if self._pending is not None:
-            return False
+            self.settle(t)
+            if self._pending is not None:
+                return False
         return not self._size or len(self._queue) <= self.threshold * self._size
 
     def accept(self, origin: int, chunk: np.ndarray, t: int) -> None:
@@ -278,7 +282,8 @@ class BlendExecutor(Executor):
         self._queue, self._born = queue, born
 
     def action(self, t: int) -> np.ndarray | None:
-        self.settle(t)
+        if self._pending is not None:
+            self.settle(t)
         action = self._queue.pop(t, None)
         if action is not None:
             source, mean = self._born.pop(t)
