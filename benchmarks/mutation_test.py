@@ -200,6 +200,33 @@ MUTATIONS += [
              "reactvla_bench/reactivity.py",
              "budget, beyond = curve.budget(None if anchor is None else anchor.value)",
              "budget, beyond = curve.budget(None)"),
+    # --- the execution metrics of issue 31, item 5: one planted bug each
+    Mutation("metrics", "hold fraction counts the executed steps", "reactvla_bench/motion.py",
+             'out["hold_fraction"] = float(held.mean())',
+             'out["hold_fraction"] = float(executed.mean())'),
+    Mutation("metrics", "effective rate counts steps, not chunks", "reactvla_bench/motion.py",
+             "len(np.unique(source[executed]))", "len(source[executed])"),
+    Mutation("metrics", "action age averaged over held steps too", "reactvla_bench/motion.py",
+             "np.asarray(ages, dtype=np.float64)[executed].mean()",
+             "np.asarray(ages, dtype=np.float64).mean()"),
+    Mutation("metrics", "boundary jump measured one step late", "reactvla_bench/motion.py",
+             "values[change] - values[change - 1]", "values[change] - values[change - 2]"),
+    Mutation("metrics", "jerk from the second difference", "reactvla_bench/motion.py",
+             "jerk = np.diff(values, n=3, axis=0) / period_s ** 3",
+             "jerk = np.diff(values, n=2, axis=0) / period_s ** 3"),
+    Mutation("metrics", "prefix error summed, not averaged, over the delay",
+             X + "base.py", "error = float((np.add.reduceat(distance, starts) / counts).mean())",
+             "error = float(np.add.reduceat(distance, starts).mean())"),
+    Mutation("metrics", "reaction at the last crossing, not the first",
+             "reactvla_bench/envs/roboimi/suite.py",
+             "return int(hit[0]) if hit.size else None", "return int(hit[-1]) if hit.size else None"),
+    Mutation("metrics", "an unmeasured reaction counted as never", "reactvla_bench/reactivity.py",
+             'missed = sum(1 for row in members if row.get("reacted") == "0")',
+             'missed = sum(1 for row in members if row.get("reacted") != "1")'),
+    Mutation("metrics", "time to success not censored at the steps played",
+             "reactvla_bench/reactivity.py",
+             'float(row["steps_to_success"] or row["steps"])',
+             'float(row["steps_to_success"] or 0)'),
 ]
 
 
@@ -219,6 +246,11 @@ TESTS = {
                   *baseline_tests(("test_dp_", "test_diffusion_policy_"))],
     "reactivity": ["tests/test_executors.py", "tests/test_reactivity.py",
                    "tests/test_guidance_calibration.py", "tests/test_results_v2.py"],
+    "metrics": ["tests/test_executors.py::test_the_motion_metrics_of_a_hand_made_episode",
+                "tests/test_executors.py::test_the_prefix_error_of_a_hand_made_episode",
+                "tests/test_reactivity.py",
+                "tests/test_roboimi_dynamic.py::"
+                "test_reaction_steps_on_a_hand_made_command_sequence"],
 }
 
 

@@ -531,6 +531,24 @@ def test_a_profile_file_charges_guided_executors_their_own_latency(tmp_path):
     assert parse_latency(f"profile:{plain}#executor=async", "rtc").profiles[0][0][1] == 10.0
 
 
+def test_the_prefix_error_of_a_hand_made_episode():
+    """Each call's chunk is the clock (action j = t + j) raised by half a unit more than
+    the call before: over the delay, the new chunk and the one executed then differ by 0.5
+    at every step, so the mean prefix distance is 0.5 (summed over the delay's 2 steps
+    instead of averaged it would be 1; the first call has no chunk before it)."""
+
+    class Raised(StepPolicy):
+        def reset(self, task):
+            self.calls = 0
+
+        def infer(self, obs):
+            self.calls += 1
+            return super().infer(obs) + np.float32(0.5 * self.calls)
+
+    _, outcome = played("async:s=4", "steps:2", Raised(8))
+    assert outcome.executor_stats["prefix_error_mean"] == pytest.approx(0.5)
+
+
 def test_the_motion_metrics_of_a_hand_made_episode():
     from reactvla_bench.motion import motion_metrics
 

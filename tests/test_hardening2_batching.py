@@ -300,7 +300,10 @@ def play_schedule(base, tasks: list, observations: list, schedule: list) -> tupl
 
 @pytest.mark.parametrize(("policy", "kwargs"), [
     ("reactvla", {}), ("act", {}), ("act", {"temporal_ensemble_coeff": 0.01}),
-    ("diffusion", {}), ("diffusion", {"sampler": "ddim", "inference_steps": 5})])
+    # DDPM draws noise at every step (each session's own generator): 10 of its steps show
+    # it as well as the default 100, at a tenth of the time
+    ("diffusion", {"inference_steps": 10}),
+    ("diffusion", {"sampler": "ddim", "inference_steps": 5})])
 def test_12_checkpoint_sessions_answer_as_alone_in_any_composition(policy, kwargs,
                                                                     learned_checkpoints, make_env):
     """Our learned policies (ReactVLA, ACT, Diffusion), every pass padded to 3 rows as
