@@ -29,6 +29,8 @@ from .motion import motion_metrics
 from .policies.base import PolicyTraits, TaskSpec, traits_of
 
 TIMING_MODES = ("sync", "simulated")
+# keys of reset's info that the harness passes on in TaskSpec.extras
+TASK_EXTRAS = ("env_state_layout",)
 # Steps after which an episode whose env sets no step limit of its own is stopped.
 DEFAULT_STEP_CAP = 100_000
 
@@ -270,6 +272,8 @@ def run_episode(env: Any, policy: Any, env_id: str, seed: int, timing: Timing,
         action_space=env.action_space,
         control_hz=float(getattr(raw, "control_hz", env.metadata.get("render_fps", 0))),
         seed=seed,
+        # where an env says how its env_state is laid out, its policy is told too
+        extras={key: info[key] for key in TASK_EXTRAS if key in info},
     )
     if recorder is not None:
         recorder.on_reset(obs, info)

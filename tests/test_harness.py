@@ -227,6 +227,31 @@ def test_success_at_some_step_and_at_the_end_are_both_recorded():
     assert not outcome.success_at_end and outcome.steps == 6
 
 
+def test_the_policy_is_told_the_env_state_layout_its_env_reports():
+    """reset's info["env_state_layout"] reaches the policy in TaskSpec.extras (LIBERO's
+    expert reads its objects there); an env that says nothing gives empty extras."""
+    from reactvla_bench.harness import run_episode
+    from reactvla_bench.policies.simple import RandomPolicy
+
+    layout = {"bowl_pos": [0, 3]}
+
+    class Laid(_Blinking):
+        def reset(self, *, seed=None, options=None):
+            obs, _ = super().reset(seed=seed)
+            return obs, {"env_state_layout": layout, "other": 1}
+
+    class Told(RandomPolicy):
+        def reset(self, task):
+            super().reset(task)
+            self.extras = task.extras
+
+    told = Told()
+    run_episode(Laid(), told, "laid", 0, Timing())
+    assert told.extras == {"env_state_layout": layout}
+    run_episode(_Blinking(), told, "blinking", 0, Timing())
+    assert told.extras == {}
+
+
 def test_a_replayed_chunk_is_the_recording_from_its_call_on(tmp_path):
     import h5py
 

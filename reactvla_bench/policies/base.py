@@ -32,6 +32,8 @@ class TaskSpec:
     action_space: gym.Space
     control_hz: float
     seed: int | None = None  # the episode's reset seed (replay uses it to find its demo)
+    # what else the env's reset info says that a policy may read (harness.TASK_EXTRAS):
+    # ``env_state_layout``, the observable name -> [start, stop) of ``obs["env_state"]``
     extras: dict[str, Any] = field(default_factory=dict)
 
 
