@@ -13,8 +13,8 @@
 #     converged budget, see issue 32), a snapshot every 1000, training seed 0; the snapshot
 #     with the best validation rollouts (seeds 500..519) is selected
 #     (benchmarks/learning_curves.py);
-#   - gate: sync success on 3000..3099 first; below 20 % the executor comparison is labelled
-#     uninformative in the note.
+#   - gate: sync success on 3000..3099 first; below 20 % the executors are not swept and
+#     leaderboards/dynamic_learned_<task>_gate.md says so (a DP sweep costs hours of CPU);
 # Everything resumes: trainings from their checkpoints, runs from their rows. Run from the
 # repository root; TASKS="PickJump" ... & TASKS="PegMoving" ... with OMP_NUM_THREADS=1 uses
 # two cores. Checkpoints go to ck/dynamic/<task>/. The tasks: Pick-Jump (the box jumps before
@@ -47,14 +47,41 @@ for task in ${TASKS:-PickJump PegMoving}; do
   diffusion=$(selected "ck/dynamic/$task/diffusion-state-s0")
   sweep=(--delay-steps 0,1,2,3,4 --execute-horizon d,H/2 --episodes "$episodes" --seed 3000
          "${state[@]}" --out "$out")
+  gate=${out%.csv}_gate.md
+  [ -f "$gate" ] || printf '%s\n\n' "# The gate of $task: sync success (%) on seeds 3000..3099" \
+    > "$gate"
+  # learned_sweep POLICY CHECKPOINT H KEY=VALUE...: the sync cell first; the executors only
+  # where sync succeeds on at least 20 % of the seeds (below that the comparison is
+  # uninformative, and a DP sweep costs hours of CPU), each verdict a line of $gate
+  learned_sweep() {
+    local policy=$1 checkpoint=$2 horizon=$3 rate
+    shift 3
+    reactvla-bench sweep --policy "$policy" --checkpoint "$checkpoint" --policy-kwargs "$@" \
+      --chunk-horizon "$horizon" --executor sync "${sweep[@]}"
+    rate=$(python - "$out" "$policy" "$checkpoint" "$@" <<'PY'
+import csv, json, sys
+path, policy, checkpoint, *pairs = sys.argv[1:]
+want = dict(pair.split("=", 1) for pair in pairs)
+rows = [r for r in csv.DictReader(open(path, newline=""))
+        if r["policy"] == policy and r["checkpoint"] == checkpoint
+        and (r["timing_mode"] or "sync") == "sync"
+        and {k: str(v) for k, v in json.loads(r["policy_kwargs"] or "{}").items()} == want]
+print(f"{100 * sum(int(r['success']) for r in rows) / max(1, len(rows)):.0f}")
+PY
+)
+    if [ "$rate" -ge 20 ]; then
+      echo "- $policy $*: $rate, swept" >> "$gate"
+      reactvla-bench sweep --policy "$policy" --checkpoint "$checkpoint" \
+        --policy-kwargs "$@" --chunk-horizon "$horizon" --executor sync async rtc hard \
+        "${sweep[@]}"
+    else
+      echo "- $policy $*: $rate (< 20), not swept: uninformative" >> "$gate"
+    fi
+  }
   for k in 2 5; do
-    reactvla-bench sweep --policy reactvla --checkpoint "$reactvla" \
-      --policy-kwargs n_action_steps=16 inference_steps=$k --chunk-horizon 16 \
-      --executor sync async rtc hard "${sweep[@]}"
+    learned_sweep reactvla "$reactvla" 16 n_action_steps=16 inference_steps=$k
   done
-  reactvla-bench sweep --policy diffusion --checkpoint "$diffusion" \
-    --policy-kwargs n_action_steps=15 sampler=ddim inference_steps=10 --chunk-horizon 15 \
-    --executor sync async rtc hard "${sweep[@]}"
+  learned_sweep diffusion "$diffusion" 15 n_action_steps=15 sampler=ddim inference_steps=10
   reactvla-bench sweep --policy scripted --policy-kwargs replan=True chunk=16 \
     --chunk-horizon 16 --executor sync async hold "${sweep[@]}"
   reactvla-bench leaderboard "$out" --table reactivity --metric success \
