@@ -435,7 +435,9 @@ def run_episode(env: Any, policy: Any, env_id: str, seed: int, timing: Timing,
         if applied is not None and measures is not None and measures(applied):
             outcome.reaction_steps = suite.reaction_steps(env, applied, commands,
                                                           outcome.disturbance_step)
-            outcome.reacted = outcome.reaction_steps is not None
+            # "never" needs the whole episode: one cut short by a fault may yet have
+            outcome.reacted = True if outcome.reaction_steps is not None else (
+                None if outcome.error else False)
     except Exception as error:  # noqa: BLE001 - a metric never costs the episode its row
         outcome.error = outcome.error or f"metrics raised {type(error).__name__}: {error}"
     outcome.steps = steps

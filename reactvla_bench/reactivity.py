@@ -39,6 +39,7 @@ import math
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 
@@ -56,7 +57,7 @@ from .leaderboard import (
     short_names,
 )
 from .stats import paired_bootstrap, wilson_interval
-from .summary import aggregate, disturbance_label, is_reference
+from .summary import aggregate, aggregate_key, is_reference
 
 BUDGET_SHARE = 0.9  # the budget: the score stays at or above 90 % of the sync score
 BOOTSTRAP = 2000  # resamples of the budget's and the paired differences' intervals
@@ -69,7 +70,7 @@ SYNC_TIMING = {"timing_mode": "sync", "executor": "sync", "latency_model": "",
 @dataclass
 class Point:
     latency: float  # in ``Curve.unit``
-    values: dict[int, float]  # seed -> score of that episode
+    values: dict[Any, float]  # episode (``_episode``: its seed, or task, state, seed) -> score
 
     def estimate(self, success: bool) -> Estimate:
         values = list(self.values.values())
@@ -185,12 +186,20 @@ def _point_of(row: Mapping[str, str]) -> tuple[str, float] | None:
     return None
 
 
+def _episode(row: Mapping[str, str]) -> int | tuple[int, int, int]:
+    """What pairs a row with its twins at the other points: its seed, or where the suite
+    has tasks or initial states, (task, initial state, seed): the tasks of one
+    env are one method, and their seeds repeat."""
+    task, state = row.get("task_id") or "", row.get("init_state_id") or ""
+    if not task and not state:
+        return int(row["seed"])
+    return int(task or -1), int(state or -1), int(row["seed"])
+
+
 def _group_key(row: Mapping[str, str]) -> tuple:
-    """What makes a method: every setting but the timing (the curves' axis)."""
-    return (row["env_id"], row["policy"], row.get("checkpoint") or "",
-            row.get("checkpoint_digest") or "", row.get("policy_kwargs") or "",
-            row.get("env_kwargs") or "", row.get("max_steps") or "", row.get("protocol") or "",
-            disturbance_label(row))
+    """What makes a method: the settings ``aggregate`` groups by, but the timing (the
+    curves' axis)."""
+    return aggregate_key({**row, **SYNC_TIMING})
 
 
 def _method_labels(rows: Sequence[Mapping[str, str]]) -> dict[tuple, str]:
@@ -200,7 +209,7 @@ def _method_labels(rows: Sequence[Mapping[str, str]]) -> dict[tuple, str]:
     first: dict[tuple, Mapping[str, str]] = {}
     for row in rows:
         first.setdefault(_group_key(row), {**row, **SYNC_TIMING})
-    keys = list(first)
+    keys = list(first)  # aggregate keeps the same keys, in the same first-seen order
     return dict(zip(keys, (agg.method for agg in aggregate([first[k] for k in keys])),
                     strict=True))
 
@@ -250,7 +259,7 @@ def _curves(rows: Sequence[Mapping[str, str]]):
         if waited:
             sync[(env_id, method)] = Point(0.0, {i: value(row) for i, row in
                                                  enumerate(waited)}).estimate(success)
-            per_seed[(env_id, method)] = {int(row["seed"]): value(row) for row in waited}
+            per_seed[(env_id, method)] = {_episode(row): value(row) for row in waited}
         by_executor: dict[tuple[str, str], dict[float, dict[int, float]]] = {}
         for row in members:
             executor = executor_label(row)
@@ -259,7 +268,7 @@ def _curves(rows: Sequence[Mapping[str, str]]):
                 continue
             unit, latency = found
             by_executor.setdefault((executor, unit), {}).setdefault(latency, {})[
-                int(row["seed"])] = value(row)
+                _episode(row)] = value(row)
         for (executor, unit), points in by_executor.items():
             result.append(Curve(env_id, method, members[0]["policy"], executor, reference,
                                 unit, success,

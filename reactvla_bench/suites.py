@@ -430,9 +430,9 @@ class Suite:
 
     def reacts_to(self, disturbance: dict) -> bool:
         """Whether ``reaction_steps`` can tell when the commands turn to ``disturbance``
-        (``info["disturbance"]``); by default to none: the row's reaction is then unknown,
-        not "never"."""
-        return False
+        (``info["disturbance"]``): by default, wherever a suite has its own
+        ``reaction_steps``; where it cannot, the row's reaction is unknown, not "never"."""
+        return type(self).reaction_steps is not Suite.reaction_steps
 
     def reaction_steps(self, env: gym.Env, disturbance: dict, commands: list,
                        step: int) -> int | None:

@@ -189,6 +189,19 @@ def seed_pool(checkpoint: str) -> str:
     return str(run.parent / re.sub(r"-s\d+$", "", run.name))
 
 
+def aggregate_key(row: Mapping[str, str], pool_seeds: bool = False) -> tuple[str, ...]:
+    """The settings that make ``row`` one entry of ``aggregate``: env, policy, checkpoint
+    (with ``pool_seeds``, its run family), overrides, timing, protocol, step limit, env
+    arguments, digest, the kind of disturbance."""
+    checkpoint = row["checkpoint"]
+    digest = row.get("checkpoint_digest") or ""
+    if pool_seeds and checkpoint:
+        checkpoint, digest = seed_pool(checkpoint), ""
+    return (row["env_id"], row["policy"], checkpoint, kwargs_label(row), timing_label(row),
+            row.get("protocol") or "", row.get("max_steps") or "", env_label(row), digest,
+            disturbance_label(row))
+
+
 def aggregate(rows: list[Mapping[str, str]], pool_seeds: bool = False) -> list[Aggregate]:
     """One aggregate per setting that changes results (env, policy, checkpoint and its
     digest, policy overrides, env arguments, step limit, timing, protocol, the kind of
@@ -199,14 +212,7 @@ def aggregate(rows: list[Mapping[str, str]], pool_seeds: bool = False) -> list[A
     its number of seeds."""
     groups: dict[tuple[str, ...], list[Mapping[str, str]]] = {}
     for row in rows:
-        checkpoint = row["checkpoint"]
-        digest = row.get("checkpoint_digest") or ""
-        if pool_seeds and checkpoint:
-            checkpoint, digest = seed_pool(checkpoint), ""
-        key = (row["env_id"], row["policy"], checkpoint, kwargs_label(row),
-               timing_label(row), row.get("protocol") or "", row.get("max_steps") or "",
-               env_label(row), digest, disturbance_label(row))
-        groups.setdefault(key, []).append(row)
+        groups.setdefault(aggregate_key(row, pool_seeds), []).append(row)
     result = []
     for (env_id, policy, checkpoint, kwargs, timing, protocol, max_steps, env_settings,
          digest, disturbance), members in groups.items():

@@ -599,3 +599,23 @@ def test_a_sweep_skips_and_lists_its_infeasible_cells(tmp_path):
     assert cells == {("async:s=d", "steps:0"), ("async:s=2", "steps:0"),
                      ("async:s=d", "steps:2"), ("async:s=2", "steps:2")}
     assert "skipped: async:s=d at steps:3; async:s=2 at steps:3" in result.stderr
+
+
+def test_the_ensemble_merges_actions_of_any_shape():
+    """Chunks of (2, 3) actions: the weighted mean of the live chunks' actions for the step,
+    element by element (weights exp(-m i), oldest first), as float32."""
+    from reactvla_bench.executors.chunking import EnsembleExecutor, ensemble_weights
+
+    executor = EnsembleExecutor()
+    executor.reset()
+    chunks = [np.arange(24, dtype=np.float32).reshape(4, 2, 3) + 100 * i for i in range(3)]
+    for origin, chunk in enumerate(chunks):  # arriving at once, computed at steps 0, 1, 2
+        executor.receive(chunk, origin, 0)
+        executor.settle(origin)
+    got = executor.action(2)
+    weights = ensemble_weights(3)
+    expected = sum(w * chunk[2 - origin] for origin, (w, chunk) in
+                   enumerate(zip(weights, chunks, strict=True)))
+    assert got.shape == (2, 3) and got.dtype == np.float32
+    np.testing.assert_allclose(got, expected, rtol=1e-6)
+    assert executor.source == 2 and executor.age == pytest.approx(weights @ [2, 1, 0])

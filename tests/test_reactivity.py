@@ -210,3 +210,20 @@ def test_the_reaction_cell_counts_never_only_where_the_suite_measured_it():
     titles = [c.title for c in table.columns]
     reaction = {r.cells[0]: r.cells[titles.index("Reaction (steps)") - 1] for r in table.rows}
     assert reaction == {"RoboIMI-PickJump-v1": "4 (1 never)", "LIBERO-Spatial-v0": None}
+
+
+def test_the_tasks_of_one_env_are_one_method_paired_by_task_and_seed():
+    """LIBERO-like rows of two tasks with the same seeds (and kwargs written two ways) make
+    one curve, whose points pair by (task, initial state, seed): four episodes a point,
+    not two."""
+    from reactvla_bench.reactivity import reactivity_cells
+
+    rows = [row("LIBERO-Spatial-v0", "flow", "async:s=d", latency, seed, 0.0,
+                success=(task + seed) % 2 == 0, task_id=str(task), init_state_id=str(seed),
+                env_kwargs=f'{{"task_id": {task}}}',
+                policy_kwargs='{"chunk": 10}' if task else '{"chunk":10}')
+            for task in (0, 1) for seed in (0, 1) for latency in ("steps:0", "steps:2")]
+    found, _ = curves(rows)
+    assert len(found) == 1 and all(len(p.values) == 4 for p in found[0].points)
+    table = reactivity_cells(rows)
+    assert [r.cells[3].value for r in table.rows] == [50.0, 50.0]

@@ -337,6 +337,43 @@ def test_the_batched_tool_chain_is_mujocos_forward_kinematics(make_env, env_id):
         np.testing.assert_allclose(env.unwrapped.tool_positions(arm, q), expected, atol=1e-9)
 
 
+MADE_UP_ARM = """<mujoco><worldbody>
+  <body name="right/base" pos="0.3 -0.1 0.2" quat="0.9 0.1 0.3 0.2">
+    <body name="right/a" pos="0.05 0.02 0.1" quat="0.8 0 0.6 0"><geom size="0.01"/>
+      <joint name="right/joint1" axis="0 0 1" pos="0.01 0.02 0"/>
+      <joint name="right/joint2" axis="0 -1 0" pos="0 0.03 0.01" ref="0.4"/>
+      <body name="right/b" pos="0 0 0.2"><geom size="0.01"/>
+        <joint name="right/joint3" axis="1 1 0"/>
+        <joint name="right/joint4" axis="-1 0 0" pos="0.02 0 0"/>
+        <joint name="right/joint5" axis="0.3 0.5 0.8" ref="-0.3"/>
+        <body name="right/c" pos="0.1 0.05 0.15" quat="0.7 0.7 0 0"><geom size="0.01"/>
+          <joint name="right/joint6" axis="0 1 0" pos="0 0 0.05"/>
+          <joint name="right/joint7" axis="0 0 -1"/>
+          <site name="right/tcp" pos="0.02 0.03 0.12"/>
+        </body></body></body></body>
+</worldbody></mujoco>"""
+
+
+def test_the_tool_chain_on_a_made_up_arm_with_what_roboimis_lack():
+    """Rotated and offset bodies, hinges with anchors, several hinges in one body,
+    negative and slanted axes, and refs (MuJoCo turns a hinge by q - ref): the batched
+    chain against mj_kinematics to 1e-9."""
+    import mujoco
+
+    from reactvla_bench.envs.roboimi.kinematics import ARM_JOINTS, ToolChain
+
+    model = mujoco.MjModel.from_xml_string(MADE_UP_ARM)
+    data = mujoco.MjData(model)
+    address = [model.jnt_qposadr[model.joint(f"right/{name}").id] for name in ARM_JOINTS]
+    q = np.random.default_rng(3).uniform(-2.0, 2.0, size=(9, 7))
+    expected = []
+    for row in q:
+        data.qpos[address] = row
+        mujoco.mj_kinematics(model, data)
+        expected.append(data.site_xpos[model.site("right/tcp").id].copy())
+    np.testing.assert_allclose(ToolChain(model, "right").positions(q), expected, atol=1e-9)
+
+
 def test_the_reaction_waits_for_the_delay():
     """Through the harness: a chunk cannot turn before it arrives, so the reaction at a
     delay of 8 steps is at least 8, and later than at none; plan-once never reacts."""
@@ -348,6 +385,31 @@ def test_the_reaction_waits_for_the_delay():
     assert quick.reaction_steps is not None and slow.reaction_steps >= 8
     assert slow.reaction_steps > quick.reaction_steps and once.reaction_steps is None
     assert quick.reacted and slow.reacted and once.reacted is False  # measured: "never"
+
+
+def test_an_episode_cut_short_after_the_jump_has_an_unknown_reaction():
+    """Plan-once never turns to the jump: "never" (reacted 0) over a whole episode, but
+    unknown (None) where a fault ends the episode after the jump, before its end."""
+    from reactvla_bench.policies.simple.policies import ScriptedPolicy
+
+    class Failing(ScriptedPolicy):
+        def infer(self, obs):
+            self.calls = getattr(self, "calls", 0) + 1
+            if self.calls > 1:
+                raise RuntimeError("gone")
+            return super().infer(obs)
+
+    jump = {"kind": "jump", "step": 45, "dx": 0.0, "dy": 0.05}
+    env = gym.make(PICK, obs_mode="state")
+    try:
+        whole = run_episode(env, make_policy("scripted", replan=True, chunk=250), PICK, 0,
+                            Timing(), reset_options={"disturbance": jump})
+        cut = run_episode(env, Failing(replan=True, chunk=60), PICK, 0, Timing(),
+                          reset_options={"disturbance": jump})
+    finally:
+        env.close()
+    assert whole.reacted is False and whole.error == ""
+    assert "gone" in cut.error and cut.disturbance_step == 45 and cut.reacted is None
 
 
 def test_the_scripted_policy_refuses_a_bad_replan():

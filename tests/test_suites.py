@@ -235,3 +235,17 @@ ADDED_SINCE = {"reference", "normalised_return", "steps_to_max_reward", "term_st
 def test_the_previous_file_has_this_versions_columns_but_the_added_ones():
     with open(PREVIOUS, newline="") as handle:
         assert next(csv.reader(handle)) == [c for c in COLUMNS if c not in ADDED_SINCE]
+
+
+def test_a_suite_with_its_own_reaction_time_measures_it_by_default():
+    """reacts_to: True wherever a suite overrides reaction_steps (a plugin that predates
+    reacts_to keeps its reaction times), False for the base's (unknown, not never)."""
+    from reactvla_bench.suites import Suite
+
+    class Timed(Suite):
+        def reaction_steps(self, env, disturbance, commands, step):
+            return 3
+
+    jump = {"kind": "jump"}
+    assert Timed.reacts_to(Timed.__new__(Timed), jump)
+    assert not Suite.reacts_to(Suite.__new__(Suite), jump)

@@ -127,8 +127,8 @@ class Executor:
 
     def settle(self, t: int) -> None:
         """Take the pending chunk once step ``t`` reaches its ready step (``accept``);
-        ``wants`` and ``action`` call this first, so a chunk ready at ``t`` counts at
-        ``t`` for both."""
+        ``wants`` and ``action`` call this first wherever a chunk is pending, so a chunk
+        ready at ``t`` counts at ``t`` for both."""
         pending = self._pending
         if pending is not None and t >= pending[0]:
             self._pending = None

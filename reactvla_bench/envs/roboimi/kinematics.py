@@ -48,8 +48,8 @@ class ToolChain:
     chain ``mj_kinematics`` walks body by body (MuJoCo documentation, "Computation": a body's
     frame is its parent's moved by the body's fixed offset, then turned by each hinge about
     its axis through its anchor): from the world to the arm's ``tcp`` site, through the
-    arm's seven hinges and nothing else. ``tests/test_kinematics.py`` holds it to
-    ``ArmKinematics.forward``.
+    arm's seven hinges and nothing else. ``tests/test_roboimi_dynamic.py`` holds it to
+    ``mj_kinematics``, on RoboIMI's arms and on a made-up chain with what they lack.
     """
 
     def __init__(self, model: mujoco.MjModel, arm: str):
@@ -65,8 +65,10 @@ class ToolChain:
                 if model.jnt_type[joint] != mujoco.mjtJoint.mjJNT_HINGE or joint not in columns:
                     raise ValueError(f"{model.joint(joint).name}: the chain to {arm}/tcp moves "
                                      f"only through the arm's hinges {ARM_JOINTS}")
+                # MuJoCo turns a hinge by qpos - qpos0 (its ref)
                 hinges.append((columns[joint], model.jnt_pos[joint].copy(),
-                               model.jnt_axis[joint].copy()))
+                               model.jnt_axis[joint].copy(),
+                               float(model.qpos0[model.jnt_qposadr[joint]])))
             rotation = np.empty(9)
             mujoco.mju_quat2Mat(rotation, model.body_quat[body])
             rotation = rotation.reshape(3, 3)
@@ -74,6 +76,10 @@ class ToolChain:
                           None if np.array_equal(rotation, np.eye(3)) else rotation, hinges))
             body = int(model.body_parentid[body])
         self.links = links[::-1]  # from the world down
+        self.refs = np.zeros(len(ARM_JOINTS))
+        for _, _, hinges in links:
+            for column, _, _, ref in hinges:
+                self.refs[column] = ref
 
     def positions(self, q: np.ndarray) -> np.ndarray:
         """Tool-centre-point positions (N, 3) at the joint angles ``q`` (N, 7). The site's
@@ -81,11 +87,11 @@ class ToolChain:
         first within a body), one coordinate array at a time, so that only points turn,
         never stacks of matrices; a hinge about a coordinate axis (all of RoboIMI's) turns
         two coordinates in its plane, any other goes through ``rotate_about``."""
-        q = np.asarray(q, dtype=float).reshape(-1, len(ARM_JOINTS))
+        q = np.asarray(q, dtype=float).reshape(-1, len(ARM_JOINTS)) - self.refs
         cos, sin = np.cos(q), np.sin(q)
         point = [np.full(len(q), value) for value in self.site_pos]
         for offset, turn, hinges in reversed(self.links):
-            for column, anchor, axis in reversed(hinges):
+            for column, anchor, axis, _ in reversed(hinges):
                 moved = anchor.any()
                 if moved:
                     point = [point[i] - anchor[i] for i in range(3)]
