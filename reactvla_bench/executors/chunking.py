@@ -208,7 +208,8 @@ class EnsembleExecutor(Executor):
             weights = self._weights[len(rows)] = ensemble_weights(len(rows), self.m)
         self.source = t - ages[-1]
         self.age = float(weights @ ages)  # the weighted mean of its predictions' ages
-        return np.tensordot(weights, rows, axes=1).astype(rows.dtype, copy=False)  # any shape
+        merged = weights @ rows.reshape(len(rows), -1)  # actions of any shape, flattened
+        return merged.reshape(rows.shape[1:]).astype(rows.dtype, copy=False)
 
 
 def ensemble_weights(count: int, m: float = ACT_M) -> np.ndarray:
