@@ -35,6 +35,9 @@ for task in ${TASKS:-PickJump PegMoving}; do
     --seed 500 --image-size 96 --out "demos/dynamic/$task-val.hdf5"
   for policy in reactvla diffusion; do
     dir=ck/dynamic/$task/$policy-state-s0
+    # a run whose snapshot is selected is done: its selected snapshot, selected.json and
+    # training log are committed (git add -f), so a fresh clone sweeps without retraining
+    [ -f "$dir/selected.json" ] && [ -d "$(selected "$dir")" ] && continue
     reactvla-bench train --policy "$policy" --data "demos/dynamic/$task.hdf5" \
       --val-data "demos/dynamic/$task-val.hdf5" --out "$dir" --config state \
       --steps "$steps" --checkpoint-every 1000 --snapshots --seed 0 --resume
