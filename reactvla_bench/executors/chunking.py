@@ -171,7 +171,8 @@ class EnsembleExecutor(Executor):
         if not (isinstance(m, int | float) and math.isfinite(m)):
             raise ValueError(f"ensemble m must be a finite number, got {m!r}")
         self.m = float(m)
-        self._weights: dict[int, np.ndarray] = {}  # count -> weights, as they are needed
+        # count -> the weights, as an array and as floats, made as they are needed
+        self._weights: dict[int, tuple[np.ndarray, list[float]]] = {}
 
     def reset(self) -> None:
         super().reset()
@@ -200,15 +201,18 @@ class EnsembleExecutor(Executor):
             origin, chunk = chunks[0]
             self.source, self.age = origin, float(t - origin)
             return chunk[t - origin]
-        ages = [t - origin for origin, chunk in chunks if t - origin < len(chunk)]
-        rows = np.array([chunk[t - origin] for origin, chunk in chunks
-                         if t - origin < len(chunk)])
-        weights = self._weights.get(len(rows))
-        if weights is None:
-            weights = self._weights[len(rows)] = ensemble_weights(len(rows), self.m)
-        self.source = t - ages[-1]
-        self.age = float(weights @ ages)  # the weighted mean of its predictions' ages
-        merged = weights @ rows.reshape(len(rows), -1)  # actions of any shape, flattened
+        live = [(t - origin, chunk) for origin, chunk in chunks if t - origin < len(chunk)]
+        count = len(live)
+        cached = self._weights.get(count)
+        if cached is None:
+            weights = ensemble_weights(count, self.m)
+            cached = self._weights[count] = (weights, weights.tolist())
+        weights, plain = cached
+        self.source = t - live[-1][0]
+        # the weighted mean of its predictions' ages (a few floats: plain Python)
+        self.age = sum(w * age for w, (age, _) in zip(plain, live, strict=True))
+        rows = np.array([chunk[age] for age, chunk in live])
+        merged = weights @ rows.reshape(count, -1)  # actions of any shape, flattened
         return merged.reshape(rows.shape[1:]).astype(rows.dtype, copy=False)
 
 
