@@ -206,6 +206,7 @@ class RoboIMIEnv(gym.Env, EzPickle):
         self._noisy = bool(action_noise or action_noise_walk)
         self.version = version
         self.model = mujoco.MjModel.from_xml_path(str(TASKS[task].xml_path(version)))
+        self._tool_chains: dict[str, ToolChain] = {}  # by arm, for tool_positions
         self.data = mujoco.MjData(self.model)
         self.task = TASKS[task](self.model, version)
         self.instruction = self.task.instruction
@@ -373,10 +374,9 @@ class RoboIMIEnv(gym.Env, EzPickle):
     def tool_positions(self, arm: str, q: np.ndarray) -> np.ndarray:
         """The tool-centre-point positions (N, 3) of ``arm`` at its joint angles ``q`` (N, 7),
         all at once (``kinematics.ToolChain``, built on first use and kept)."""
-        chains = self.__dict__.setdefault("_tool_chains", {})
-        if arm not in chains:
-            chains[arm] = ToolChain(self.model, arm)
-        return chains[arm].positions(q)
+        if arm not in self._tool_chains:
+            self._tool_chains[arm] = ToolChain(self.model, arm)
+        return self._tool_chains[arm].positions(q)
 
     def hold_action(self) -> np.ndarray:
         """The action that keeps the current commands: what the robot does while it waits

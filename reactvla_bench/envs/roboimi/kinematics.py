@@ -57,6 +57,7 @@ class ToolChain:
         site = model.site(f"{arm}/tcp")
         self.site_pos = model.site_pos[site.id].copy()
         links = []
+        refs = np.zeros(len(ARM_JOINTS))
         body = int(model.site_bodyid[site.id])
         while body != 0:
             hinges = []
@@ -65,21 +66,18 @@ class ToolChain:
                 if model.jnt_type[joint] != mujoco.mjtJoint.mjJNT_HINGE or joint not in columns:
                     raise ValueError(f"{model.joint(joint).name}: the chain to {arm}/tcp moves "
                                      f"only through the arm's hinges {ARM_JOINTS}")
+                axis = model.jnt_axis[joint].copy()
+                hinges.append((columns[joint], model.jnt_pos[joint].copy(), axis,
+                               _coordinate_plane(axis)))
                 # MuJoCo turns a hinge by qpos - qpos0 (its ref)
-                hinges.append((columns[joint], model.jnt_pos[joint].copy(),
-                               model.jnt_axis[joint].copy(),
-                               float(model.qpos0[model.jnt_qposadr[joint]])))
+                refs[columns[joint]] = model.qpos0[model.jnt_qposadr[joint]]
             rotation = np.empty(9)
             mujoco.mju_quat2Mat(rotation, model.body_quat[body])
             rotation = rotation.reshape(3, 3)
             links.append((model.body_pos[body].copy(),
                           None if np.array_equal(rotation, np.eye(3)) else rotation, hinges))
             body = int(model.body_parentid[body])
-        self.links = links[::-1]  # from the world down
-        self.refs = np.zeros(len(ARM_JOINTS))
-        for _, _, hinges in links:
-            for column, _, _, ref in hinges:
-                self.refs[column] = ref
+        self.links, self.refs = links[::-1], refs  # the links from the world down
 
     def positions(self, q: np.ndarray) -> np.ndarray:
         """Tool-centre-point positions (N, 3) at the joint angles ``q`` (N, 7). The site's
@@ -91,11 +89,10 @@ class ToolChain:
         cos, sin = np.cos(q), np.sin(q)
         point = [np.full(len(q), value) for value in self.site_pos]
         for offset, turn, hinges in reversed(self.links):
-            for column, anchor, axis, _ in reversed(hinges):
+            for column, anchor, axis, plane in reversed(hinges):
                 moved = anchor.any()
                 if moved:
                     point = [point[i] - anchor[i] for i in range(3)]
-                plane = _coordinate_plane(axis)
                 if plane is None:
                     turned = rotate_about(np.stack(point, axis=1), axis, q[:, column])
                     point = [turned[:, 0], turned[:, 1], turned[:, 2]]
