@@ -29,7 +29,8 @@ import numpy as np
 
 import reactvla_bench
 from reactvla_bench.harness import Timing, run_episode
-from reactvla_bench.registry import make_policy
+from reactvla_bench.policies.base import traits_of
+from reactvla_bench.registry import make_policy, suite_for
 
 
 class ChunkedHold:
@@ -68,14 +69,16 @@ def main() -> None:
     timings = {name: Timing(executor=name, latency="" if name == "sync" else args.latency)
                for name in args.executors}
     totals = {name: [0.0, 0.0, 0.0, 0.0, 0] for name in timings}  # wall, step, reset, infer, steps
-    # built once and reset each episode, as the runner does (build.Player)
+    # built once and reset each episode, as the runner does (build.Player), which also
+    # looks up the suite and reads the policy's traits once per run
     executors = {name: timing.executor_spec.build() for name, timing in timings.items()}
+    once = {"suite": suite_for(args.env), "traits": traits_of(policy)}
     for name, timing in timings.items():
-        run_episode(env, policy, args.env, 0, timing, executor=executors[name])  # warm-up
+        run_episode(env, policy, args.env, 0, timing, executor=executors[name], **once)  # warm-up
     for episode in range(args.episodes):
         for name, timing in timings.items():
             outcome = run_episode(env, policy, args.env, episode, timing,
-                                  executor=executors[name])
+                                  executor=executors[name], **once)
             total = totals[name]
             total[0] += outcome.wall_s
             total[1] += outcome.env_step_s

@@ -25,7 +25,7 @@ import numpy as np
 from .errors import SettingError
 from .executors import Executor, ExecutorSpec, parse_executor
 from .latency import LatencyModel, parse_latency
-from .motion import motion_metrics
+from .motion import motion_metrics, stack_commands
 from .policies.base import PolicyTraits, TaskSpec, traits_of
 
 TIMING_MODES = ("sync", "simulated")
@@ -321,6 +321,13 @@ def run_episode(env: Any, policy: Any, env_id: str, seed: int, timing: Timing,
     # append a step
     sent: list[tuple[Any, int, float]] = []
     keep = sent.append
+    # an executor's run (Executor.run): the next steps' commands, sent without asking it
+    # step by step; where it has none, it is asked every step
+    # (read from the class: a wrapper that forwards attributes has none of its own)
+    has_run = getattr(type(executor), "run", Executor.run) is not Executor.run
+    run = executor.run if has_run else None
+    block: Any = ()
+    at = left = source = age = 0
     longest = 0
     last_action: np.ndarray | None = None
     done = False
@@ -340,10 +347,19 @@ def run_episode(env: Any, policy: Any, env_id: str, seed: int, timing: Timing,
         if delays is not None:
             expected = delays.expected() if oracle else delays.estimate()
         while not done:
-            try:
-                start_call = steps >= busy_until and wants(steps, expected)
-            except Exception as error:  # noqa: BLE001 - an executor's fault: this episode
-                raise ExecutorFault(executor, error) from None
+            running = left > 0
+            if running:  # a step of the executor's run: its chunk's next action, one older
+                action = block[at]
+                at += 1
+                left -= 1
+                age += 1
+                keep((action, source, age))
+                start_call = False
+            else:
+                try:
+                    start_call = steps >= busy_until and wants(steps, expected)
+                except Exception as error:  # noqa: BLE001 - an executor's fault: this episode
+                    raise ExecutorFault(executor, error) from None
             if start_call:
                 began = clock()
                 try:
@@ -375,15 +391,25 @@ def run_episode(env: Any, policy: Any, env_id: str, seed: int, timing: Timing,
                     receive(chunk, steps, delay)
                 except Exception as error:  # noqa: BLE001
                     raise ExecutorFault(executor, error) from None
-            try:
-                action = act(steps)
-            except Exception as error:  # noqa: BLE001
-                raise ExecutorFault(executor, error) from None
-            if action is None:  # no command for this step: the robot holds
-                action = hold(env, last_action)
-                keep((action, -1, 0.0))
-            else:  # chunks are not written to once returned (check_chunk)
-                keep((action, executor.source, executor.age))
+            if not running:
+                try:
+                    action = act(steps)
+                except Exception as error:  # noqa: BLE001
+                    raise ExecutorFault(executor, error) from None
+                if action is None:  # no command for this step: the robot holds
+                    action = hold(env, last_action)
+                    keep((action, -1, 0.0))
+                else:  # chunks are not written to once returned (check_chunk)
+                    source, age = executor.source, executor.age
+                    keep((action, source, age))
+                    if run is not None:
+                        try:
+                            block = run(steps, expected)
+                        except Exception as error:  # noqa: BLE001
+                            raise ExecutorFault(executor, error) from None
+                        left, at = (0 if block is None else len(block)), 0
+                        if busy_until > steps:  # a call in flight: until it is ready
+                            left = min(left, busy_until - 1 - steps)
             if steps < busy_until:  # the policy is still thinking: the robot does not wait
                 during += 1
             began = clock()
@@ -430,6 +456,10 @@ def run_episode(env: Any, policy: Any, env_id: str, seed: int, timing: Timing,
     try:
         outcome.executor_stats = executor.stats() if hasattr(executor, "stats") else {}
         commands, sources, ages = zip(*sent, strict=True) if sent else ((), (), ())
+        # stacked once for the motion metrics and the reaction time (a list where the
+        # commands are not arrays of one size)
+        stacked = stack_commands(commands)
+        commands = commands if stacked is None else stacked
         outcome.motion = motion_metrics(commands, sources, ages, period, joints)
         measures = getattr(suite, "reacts_to", None)
         if applied is not None and measures is not None and measures(applied):

@@ -181,6 +181,8 @@ class EpisodeLatency:
             choice = int(self._rng.integers(len(model.profiles)))
             self._knots = model.profiles[choice]
         self.last = 0  # the previous call's delay
+        # a fixed model's delay, drawn once: every call's (the loop asks at every call)
+        self._fixed = self._draw() if model.kind in ("ms", "steps") else None
 
     def _draw(self) -> int:
         kind = self.model.kind
@@ -192,6 +194,8 @@ class EpisodeLatency:
                          self.period)
 
     def predict(self) -> int | None:
+        if self._fixed is not None:
+            return self._fixed
         if not self.model.deterministic:
             return None
         if self._next is None:
@@ -206,7 +210,9 @@ class EpisodeLatency:
 
     def delay(self, measured_s: float) -> int:
         kind = self.model.kind
-        if kind == "measured":
+        if self._fixed is not None:
+            steps = self._fixed
+        elif kind == "measured":
             steps = steps_for(measured_s, self.period)
         elif kind == "scale":
             steps = steps_for(measured_s * self.model.value, self.period)

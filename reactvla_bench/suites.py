@@ -434,11 +434,13 @@ class Suite:
         ``reaction_steps``; where it cannot, the row's reaction is unknown, not "never"."""
         return type(self).reaction_steps is not Suite.reaction_steps
 
-    def reaction_steps(self, env: gym.Env, disturbance: dict, commands: list,
+    def reaction_steps(self, env: gym.Env, disturbance: dict, commands: Any,
                        step: int) -> int | None:
         """Control steps from a disturbance (``info["disturbance"]``, applied before step
         ``step``) until the episode's ``commands`` turn to it; None if they never do. Asked
-        only of the disturbances ``reacts_to`` accepts."""
+        only of the disturbances ``reacts_to`` accepts. ``commands``: a (steps, n) array of
+        the flat commands (``motion.stack_commands``), or their list where they are not
+        arrays of one size."""
         return None
 
     def expert(self, env_id: str) -> Any:

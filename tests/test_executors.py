@@ -438,6 +438,101 @@ def test_no_executor_sends_an_action_whose_step_has_passed(name, d, k):
         assert not stale, stale[:5]
 
 
+class RandomClockPolicy(ClockPolicy):
+    """ClockPolicy's chunks (each action names its call and index) with extra samples
+    for bid, some of them far off."""
+
+    def infer_samples(self, obs, n, weak=False):
+        chunk = self.infer(obs)
+        return np.stack([chunk + 100.0 * i * (i % 2) for i in range(n)])
+
+
+RUNS = ["sync", "hold", "hold:s=2", "async", "async:s=d", "async:s=3", "continue", "rtc:s=3",
+        "hard:s=2", "bid", "future", "ensemble", "blend"]
+
+
+def asked_or_run(name: str, d: int | str, k: int, asked: bool, executor=None):
+    """(env's actions, outcome, wants calls) of one ClockEnv episode of ``name`` at ``d``
+    steps of delay (or a latency spec), with the executor's runs (Executor.run) or,
+    ``asked``, asked every step."""
+    from reactvla_bench.executors import Executor
+
+    latency = d if isinstance(d, str) else f"steps:{d}"
+    timing = Timing(executor=name, latency="" if name == "sync" else latency)
+    # future with the clock's own state model (the servo model would show it a command)
+    if executor is None:
+        executor = ClockFuture() if name == "future" else timing.executor_spec.build()
+    base, calls = type(executor), [0]
+
+    def wants(self, t, expected):
+        calls[0] += 1
+        return base.wants(self, t, expected)
+
+    attributes = {"wants": wants, **({"run": Executor.run} if asked else {})}
+    executor.__class__ = type("Counted" + base.__name__, (base,), attributes)
+    env = ClockEnv(40)
+    outcome = run_episode(env, RandomClockPolicy(k), "Clock", 0, timing,
+                          hold=lambda env, last: np.array([HOLD], np.float32),
+                          executor=executor)
+    assert not outcome.error, outcome.error
+    return env.actions, outcome, calls[0]
+
+
+@pytest.mark.parametrize("name", RUNS)
+@pytest.mark.parametrize("d", [0, 1, 2, 5])
+@pytest.mark.parametrize("k", [1, 3, 8])
+def test_an_executors_run_sends_what_asking_it_every_step_sends(name, d, k):
+    """A run (the next steps' commands handed over at once, so that the loop need not ask
+    the executor every step) is a shortcut only: the same commands, sources, ages, calls,
+    delays and counters as asking ``wants`` and ``action`` at every step."""
+    fast, outcome, asked_fast = asked_or_run(name, d, k, asked=False)
+    slow, reference, asked_slow = asked_or_run(name, d, k, asked=True)
+    assert fast == slow
+    for field in ("motion", "executor_stats", "delays", "steps_during_inference"):
+        assert getattr(outcome, field) == getattr(reference, field), field
+    assert len(outcome.latencies_s) == len(reference.latencies_s)
+    assert asked_fast <= asked_slow
+
+
+@pytest.mark.parametrize("name", RUNS)
+def test_a_run_ends_where_a_varying_delay_brings_a_chunk(name):
+    # delays of 1 to 5 steps, the estimate the maximum of the recent ones: future's chunk
+    # then waits for its origin after its call is done (the executor's own bound)
+    fast, outcome, _ = asked_or_run(name, "profile:p0=20,p100=100", 12, asked=False)
+    slow, reference, _ = asked_or_run(name, "profile:p0=20,p100=100", 12, asked=True)
+    assert fast == slow and outcome.delays == reference.delays
+    assert outcome.motion == reference.motion
+
+
+def test_the_loop_ends_a_run_at_the_arrival_of_the_call_in_flight():
+    """An executor whose run overlooks its chunk in flight: the loop still ends the run at
+    the step the call is ready (the contract's half that is the harness's)."""
+    from reactvla_bench.executors.chunking import AsyncExecutor
+
+    class Overlooking(AsyncExecutor):
+        def _rows_until(self, t, end):
+            pending, self._pending = self._pending, None
+            try:
+                return super()._rows_until(t, end)
+            finally:
+                self._pending = pending
+
+    for d in (1, 2, 3):
+        fast = asked_or_run("async:s=4", d, 8, asked=False, executor=Overlooking(s=4))
+        slow = asked_or_run("async:s=4", d, 8, asked=True)
+        assert fast[0] == slow[0], d
+
+
+def test_runs_spare_the_loop_its_questions():
+    # hold at d = 0, chunks of 8: asked once a chunk (at its call), not 8 times; async,
+    # s = 3, d = 1: asked at the call and at the arrival, the third step runs; ensemble has
+    # no runs: asked every step either way
+    assert asked_or_run("hold", 0, 8, asked=False)[2] == 40 / 8
+    assert asked_or_run("async:s=3", 1, 8, asked=False)[2] == 40 - 13
+    assert asked_or_run("ensemble", 1, 8, asked=False)[2] == \
+        asked_or_run("ensemble", 1, 8, asked=True)[2]
+
+
 def test_kinetix_naive_async_executes_old_d_then_new_d_to_s():
     # H = 8, d = 2, s = 3 (eval_flow.py execute_chunk): calls every 3 steps, each cycle
     # old[3:5] ++ new[2:3]

@@ -48,8 +48,8 @@ for task in ${TASKS:-PickJump PegMoving}; do
   done
   reactvla=$(selected "ck/dynamic/$task/reactvla-state-s0")
   diffusion=$(selected "ck/dynamic/$task/diffusion-state-s0")
-  sweep=(--delay-steps 0,1,2,3,4 --execute-horizon d,H/2 --episodes "$episodes" --seed 3000
-         "${state[@]}" --out "$out")
+  sweep=(--env "$env" --delay-steps 0,1,2,3,4 --execute-horizon d,H/2 --episodes "$episodes"
+         --seed 3000 "${state[@]}" --out "$out")
   gate=${out%.csv}_gate.md
   [ -f "$gate" ] || printf '%s\n\n' "# The gate of $task: sync success (%) on seeds 3000..3099" \
     > "$gate"

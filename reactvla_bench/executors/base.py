@@ -109,8 +109,9 @@ class Executor:
         self._arrived = 0  # ... the step it arrived at
         self._infeasible = 0
         self._horizons: list[int] = []  # s of each call, as resolved
-        # per arrival: the new chunk's and the old one's actions for the steps of its delay
-        self._overlaps: list[tuple[np.ndarray, np.ndarray]] = []
+        # per arrival that found a chunk before it: (that chunk, its origin, the new one's
+        # origin, the new chunk, the step it arrived at), measured after the episode (stats)
+        self._arrivals: list[tuple[np.ndarray, int, int, np.ndarray, int]] = []
 
     # The three calls of the loop; see the module's docstring.
     def wants(self, t: int, expected_delay: int) -> bool:
@@ -132,7 +133,8 @@ class Executor:
         pending = self._pending
         if pending is not None and t >= pending[0]:
             self._pending = None
-            self._measure(pending[1], pending[2], t)
+            if self._chunk is not None:
+                self._arrivals.append((self._chunk, self._origin, pending[1], pending[2], t))
             self.accept(pending[1], pending[2], t)
 
     def accept(self, origin: int, chunk: np.ndarray, t: int) -> None:
@@ -148,26 +150,50 @@ class Executor:
             return None
         j = t - self._origin
         if 0 <= j < len(chunk):
-            self.source, self.age = self._origin, float(j)
+            self.source, self.age = self._origin, j
             return chunk[j]
         return None
 
+    def run(self, t: int, expected_delay: int) -> np.ndarray | None:
+        """Called right after ``action(t)`` returned a command: the commands of steps
+        ``t + 1``, ``t + 2``, ... as the rows of one array (a view of the chunk), each the one
+        ``action`` would return at its step, with ``wants`` False at each, provided no new
+        chunk arrives in between (the harness ends the run at the step a call in flight is
+        ready); each comes from the chunk of step ``t``'s command, one step older than the
+        one before. The harness then sends them without asking ``wants`` and ``action``
+        step by step: the loop's cost per step is what the harness overhead counts. The
+        default, None, says nothing: the harness asks every step."""
+        return None
+
+    def _rows_until(self, t: int, end: int) -> np.ndarray | None:
+        """The newest chunk's actions for the steps ``t + 1`` .. ``end - 1`` (``emit``'s),
+        None where there are none; ``end`` is capped at the step a pending chunk is ready."""
+        pending, chunk = self._pending, self._chunk
+        if pending is not None and pending[0] < end:
+            end = pending[0]
+        if chunk is None:
+            return None
+        stop = min(end - self._origin, len(chunk))
+        start = t + 1 - self._origin
+        return chunk[start:stop] if stop > start >= 1 else None
+
     # ------------------------------------------------------------------ the counters
 
-    def _measure(self, origin: int, chunk: np.ndarray, t: int) -> None:
-        """At a chunk's arrival: whether the chunk before it covered every step of its
-        delay (``infeasible_calls`` counts those it did not, ``feasible``), and the mean
-        distance, over the delay's steps, between the new chunk's actions and those the
-        old one executed then (for rtc: how closely it follows the frozen prefix)."""
-        previous = self._chunk
-        if previous is None:
-            return
-        if not self.feasible(previous, self._origin, origin, t):
-            self._infeasible += 1
-        first, last = max(origin, self._origin), min(t, self._origin + len(previous))
-        if last > first:  # the distances are computed once, after the episode (stats)
-            self._overlaps.append((chunk[first - origin:last - origin],
-                                   previous[first - self._origin:last - self._origin]))
+    def _measure(self) -> tuple[int, list[tuple[np.ndarray, np.ndarray]]]:
+        """Of each arrival (after the episode, from ``_arrivals``: the loop only records):
+        whether the chunk before it covered every step of its delay (the calls it did not,
+        ``feasible``), and over the delay's steps the new chunk's actions beside those the
+        old one executed then (their distance: for rtc, how closely it follows the frozen
+        prefix)."""
+        short, overlaps = 0, []
+        for previous, before, origin, chunk, t in self._arrivals:
+            if not self.feasible(previous, before, origin, t):
+                short += 1
+            first, last = max(origin, before), min(t, before + len(previous))
+            if last > first:
+                overlaps.append((chunk[first - origin:last - origin],
+                                 previous[first - before:last - before]))
+        return short, overlaps
 
     def feasible(self, previous: np.ndarray, previous_origin: int, origin: int,
                  t: int) -> bool:
@@ -188,13 +214,17 @@ class Executor:
         """The episode's executor counters: calls whose chunk could not cover its share,
         the mean execution horizon over the calls, the mean prefix distance."""
         horizons, error = self._horizons, None
-        if self._overlaps:
-            new = np.concatenate([n.reshape(len(n), -1) for n, _ in self._overlaps])
-            old = np.concatenate([o.reshape(len(o), -1) for _, o in self._overlaps])
-            distance = np.sqrt(((new.astype(np.float64) - old) ** 2).sum(axis=1))
-            starts = np.cumsum([0] + [len(n) for n, _ in self._overlaps[:-1]])
-            counts = np.array([len(n) for n, _ in self._overlaps])
+        short, overlaps = self._measure()
+        if overlaps:
+            news, olds = zip(*overlaps, strict=True)
+            new, old = np.concatenate(news), np.concatenate(olds)
+            if new.ndim != 2:  # chunks of scalars, or of actions that are not flat
+                new, old = new.reshape(len(new), -1), old.reshape(len(old), -1)
+            gap = new.astype(np.float64) - old
+            distance = np.sqrt(np.einsum("ij,ij->i", gap, gap))
+            counts = np.array([len(n) for n in news])
+            starts = np.concatenate(([0], np.cumsum(counts[:-1])))
             error = float((np.add.reduceat(distance, starts) / counts).mean())
-        return {"infeasible_calls": self._infeasible,
+        return {"infeasible_calls": self._infeasible + short,
                 "execute_horizon": sum(horizons) / len(horizons) if horizons else None,
                 "prefix_error_mean": error}

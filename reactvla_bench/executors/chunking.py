@@ -64,6 +64,13 @@ class HoldExecutor(Executor):
                 return None
         return self.emit(t)
 
+    def run(self, t: int, expected_delay: int) -> np.ndarray | None:
+        # wants stays False while the chunk has the step and its share is not used up
+        end = self._origin + (len(self._chunk) if self._chunk is not None else 0)
+        if self._share is not None:
+            end = min(end, self._arrived + self._share)
+        return self._rows_until(t, end)
+
 
 class SyncExecutor(HoldExecutor):
     """``sync``: the simulation waits for the policy, as every benchmark does; latency does
@@ -105,14 +112,32 @@ class AsyncExecutor(Executor):
             return True
         due = self._due  # the step of the next call, kept while the estimate stands
         if due is None or due[0] != expected_delay:
-            start, span = self.cadence(chunk)
-            s = min(self.horizon(self.s, expected_delay, span), span)
-            due = self._due = (expected_delay, start + s, max(s, 0))
+            due = self._plan(chunk, expected_delay)
         if t >= due[1]:
             self._horizons.append(due[2])
             self._due = None
             return True
         return False
+
+    def _plan(self, chunk: np.ndarray, expected_delay: int) -> tuple[int, int, int]:
+        """(the estimate, the step of the next call, its s) for the newest ``chunk``."""
+        start, span = self.cadence(chunk)
+        s = min(self.horizon(self.s, expected_delay, span), span)
+        self._due = (expected_delay, start + s, max(s, 0))
+        return self._due
+
+    def run(self, t: int, expected_delay: int) -> np.ndarray | None:
+        # wants stays False until the next call's step (a call in flight: until it is ready)
+        chunk = self._chunk
+        if chunk is None:
+            return None
+        end = t + 1 + len(chunk)  # the chunk's end bounds it anyway
+        if self._pending is None:
+            due = self._due
+            if due is None or due[0] != expected_delay:
+                due = self._plan(chunk, expected_delay)
+            end = due[1]
+        return self._rows_until(t, end)
 
     def cadence(self, chunk: np.ndarray) -> tuple[int, int]:
         """(the step the execution horizon counts from, the steps the chunk covers from

@@ -28,17 +28,6 @@ def orientation_error(current: np.ndarray, target: np.ndarray) -> np.ndarray:
     return current @ error_local
 
 
-def rotate_about(points: np.ndarray, axis: np.ndarray, angles: np.ndarray) -> np.ndarray:
-    """``points`` (N, 3), each turned by its angle of ``angles`` (N,) about the unit ``axis``
-    (3,) through the origin: Rodrigues' formula, v cos(a) + (k x v) sin(a) + k (k . v)
-    (1 - cos(a))."""
-    k = np.asarray(axis, dtype=float)
-    cross = np.array([[0.0, -k[2], k[1]], [k[2], 0.0, -k[0]], [-k[1], k[0], 0.0]])
-    cos, sin = np.cos(angles)[:, None], np.sin(angles)[:, None]
-    along = np.outer(points @ k, k)
-    return along + (points - along) * cos + (points @ cross.T) * sin
-
-
 class ToolChain:
     """Forward kinematics of one arm's tool-centre point for many joint vectors at once.
 
@@ -48,65 +37,77 @@ class ToolChain:
     chain ``mj_kinematics`` walks body by body (MuJoCo documentation, "Computation": a body's
     frame is its parent's moved by the body's fixed offset, then turned by each hinge about
     its axis through its anchor): from the world to the arm's ``tcp`` site, through the
-    arm's seven hinges and nothing else. ``tests/test_roboimi_dynamic.py`` holds it to
-    ``mj_kinematics``, on RoboIMI's arms and on a made-up chain with what they lack.
+    arm's seven hinges and nothing else. Everything between two hinges is fixed, so it is
+    folded at construction into one affine map (a rotation and an offset, the hinges'
+    anchors included); a point is then carried from the tip up by the seven turns and the
+    maps between them. ``tests/test_roboimi_dynamic.py`` holds it to ``mj_kinematics``, on
+    RoboIMI's arms and on a made-up chain with what they lack.
     """
 
     def __init__(self, model: mujoco.MjModel, arm: str):
         columns = {model.joint(f"{arm}/{name}").id: i for i, name in enumerate(ARM_JOINTS)}
         site = model.site(f"{arm}/tcp")
-        self.site_pos = model.site_pos[site.id].copy()
-        links = []
         refs = np.zeros(len(ARM_JOINTS))
+        # the chain from the tip up: ("map", R, t) for p -> R p + t, ("turn", hinge)
+        chain: list[tuple] = [("map", np.eye(3), model.site_pos[site.id].copy())]
         body = int(model.site_bodyid[site.id])
         while body != 0:
-            hinges = []
-            for joint in range(model.body_jntadr[body],
-                               model.body_jntadr[body] + model.body_jntnum[body]):
+            first = model.body_jntadr[body]
+            for joint in reversed(range(first, first + model.body_jntnum[body])):
                 if model.jnt_type[joint] != mujoco.mjtJoint.mjJNT_HINGE or joint not in columns:
                     raise ValueError(f"{model.joint(joint).name}: the chain to {arm}/tcp moves "
                                      f"only through the arm's hinges {ARM_JOINTS}")
-                axis = model.jnt_axis[joint].copy()
-                hinges.append((columns[joint], model.jnt_pos[joint].copy(), axis,
-                               _coordinate_plane(axis)))
+                anchor, axis = model.jnt_pos[joint].copy(), model.jnt_axis[joint].copy()
+                # about its anchor: to the anchor's frame, turn, and back
+                chain += [("map", np.eye(3), -anchor), ("turn", columns[joint], axis),
+                          ("map", np.eye(3), anchor)]
                 # MuJoCo turns a hinge by qpos - qpos0 (its ref)
                 refs[columns[joint]] = model.qpos0[model.jnt_qposadr[joint]]
             rotation = np.empty(9)
             mujoco.mju_quat2Mat(rotation, model.body_quat[body])
-            rotation = rotation.reshape(3, 3)
-            links.append((model.body_pos[body].copy(),
-                          None if np.array_equal(rotation, np.eye(3)) else rotation, hinges))
+            chain.append(("map", rotation.reshape(3, 3), model.body_pos[body].copy()))
             body = int(model.body_parentid[body])
-        self.links, self.refs = links[::-1], refs  # the links from the world down
+        self.refs = refs
+        # consecutive maps folded: (R2, t2) after (R1, t1) is (R2 R1, R2 t1 + t2)
+        self.start: np.ndarray | None = None  # the tip before the first turn (3,)
+        self.steps: list[tuple] = []  # ("turn", column, plane or axis), ("map", R|None, t)
+        rotation, offset = np.eye(3), np.zeros(3)
+        for entry in chain + [("turn", None, None)]:
+            if entry[0] == "map":
+                rotation, offset = entry[1] @ rotation, entry[1] @ offset + entry[2]
+                continue
+            if self.start is None:
+                self.start = rotation @ np.zeros(3) + offset  # the site's point, fixed
+            else:
+                self.steps.append(("map", None if np.allclose(rotation, np.eye(3), rtol=0,
+                                                              atol=1e-15) else rotation,
+                                   offset))
+            if entry[1] is not None:
+                axis = entry[2]
+                self.steps.append(("turn", entry[1], _coordinate_plane(axis) or axis))
+            rotation, offset = np.eye(3), np.zeros(3)
 
     def positions(self, q: np.ndarray) -> np.ndarray:
-        """Tool-centre-point positions (N, 3) at the joint angles ``q`` (N, 7). The site's
-        point is carried from the tip up, frame by frame into its parent's (hinges last to
-        first within a body), one coordinate array at a time, so that only points turn,
-        never stacks of matrices; a hinge about a coordinate axis (all of RoboIMI's) turns
-        two coordinates in its plane, any other goes through ``rotate_about``."""
+        """Tool-centre-point positions (N, 3) at the joint angles ``q`` (N, 7). The points
+        are one (3, N) array carried from the tip up: a hinge about a coordinate axis (all
+        of RoboIMI's) turns the two coordinates of its plane, any other turns by
+        Rodrigues' formula, v cos(a) + (k x v) sin(a) + k (k . v) (1 - cos(a))."""
         q = np.asarray(q, dtype=float).reshape(-1, len(ARM_JOINTS)) - self.refs
-        cos, sin = np.cos(q), np.sin(q)
-        point = [np.full(len(q), value) for value in self.site_pos]
-        for offset, turn, hinges in reversed(self.links):
-            for column, anchor, axis, plane in reversed(hinges):
-                moved = anchor.any()
-                if moved:
-                    point = [point[i] - anchor[i] for i in range(3)]
-                if plane is None:
-                    turned = rotate_about(np.stack(point, axis=1), axis, q[:, column])
-                    point = [turned[:, 0], turned[:, 1], turned[:, 2]]
-                else:
-                    i, j, sign = plane
-                    c, s = cos[:, column], sign * sin[:, column]
-                    point[i], point[j] = point[i] * c - point[j] * s, point[i] * s + point[j] * c
-                if moved:
-                    point = [point[i] + anchor[i] for i in range(3)]
-            if turn is not None:
-                point = [turn[i, 0] * point[0] + turn[i, 1] * point[1] + turn[i, 2] * point[2]
-                         for i in range(3)]
-            point = [point[i] + offset[i] if offset[i] else point[i] for i in range(3)]
-        return np.stack(point, axis=1)
+        cos, sin = np.cos(q).T, np.sin(q).T  # (7, N)
+        point = np.repeat(self.start[:, None], len(q), axis=1)
+        for kind, a, b in self.steps:
+            if kind == "map":
+                point = (point if a is None else a @ point) + b[:, None]
+            elif isinstance(b, tuple):
+                i, j, sign = b
+                c, s = cos[a], sign * sin[a]
+                pi, pj = point[i], point[j]
+                point[i], point[j] = pi * c - pj * s, pi * s + pj * c
+            else:
+                c, s = cos[a], sin[a]
+                cross = np.array([[0.0, -b[2], b[1]], [b[2], 0.0, -b[0]], [-b[1], b[0], 0.0]])
+                point = point * c + (cross @ point) * s + np.outer(b, (b @ point) * (1.0 - c))
+        return point.T
 
 
 def _coordinate_plane(axis: np.ndarray) -> tuple[int, int, float] | None:

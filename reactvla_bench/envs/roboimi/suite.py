@@ -88,7 +88,7 @@ class RoboIMISuite(Suite):
         from the start)."""
         return disturbance.get("kind") in ("jump", "roll")
 
-    def reaction_steps(self, env: gym.Env, disturbance: dict, commands: list,
+    def reaction_steps(self, env: gym.Env, disturbance: dict, commands: Any,
                        step: int) -> int | None:
         """Control steps from the disturbance (applied before step ``step``) until the right
         arm's commands turn to it: the first t >= step at which the commanded tool-centre
