@@ -95,14 +95,21 @@ class ToolChain:
         q = np.asarray(q, dtype=float).reshape(-1, len(ARM_JOINTS)) - self.refs
         cos, sin = np.cos(q).T, np.sin(q).T  # (7, N)
         point = np.repeat(self.start[:, None], len(q), axis=1)
-        for kind, a, b in self.steps:
+        for kind, a, b in self.steps:  # in place where it can: few and small arrays
             if kind == "map":
-                point = (point if a is None else a @ point) + b[:, None]
+                if a is None:
+                    point += b[:, None]
+                else:
+                    point = a @ point + b[:, None]
             elif isinstance(b, tuple):
                 i, j, sign = b
-                c, s = cos[a], sign * sin[a]
-                pi, pj = point[i], point[j]
-                point[i], point[j] = pi * c - pj * s, pi * s + pj * c
+                c, s = cos[a], (sin[a] if sign > 0 else -sin[a])
+                pi, pj = point[i], point[j]  # views: row j turns in place after row i's new
+                turned = pi * c
+                turned -= pj * s
+                pj *= c
+                pj += pi * s
+                point[i] = turned
             else:
                 c, s = cos[a], sin[a]
                 cross = np.array([[0.0, -b[2], b[1]], [b[2], 0.0, -b[0]], [-b[1], b[0], 0.0]])

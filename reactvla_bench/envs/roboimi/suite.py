@@ -10,6 +10,7 @@ Nothing here imports MuJoCo: the suite is loaded at ``import reactvla_bench``.
 
 from __future__ import annotations
 
+import math
 from typing import Any
 
 import gymnasium as gym
@@ -98,19 +99,24 @@ class RoboIMISuite(Suite):
         never does, or for a ``track`` (which moves from the start: no one event)."""
         kind = disturbance.get("kind")
         if kind == "jump":
-            direction = np.array([disturbance["dx"], disturbance["dy"]], dtype=float)
-            threshold = REACTION_FRACTION * float(np.linalg.norm(direction))
+            dx, dy = float(disturbance["dx"]), float(disturbance["dy"])
+            length = math.hypot(dx, dy)
+            threshold = REACTION_FRACTION * length
         elif kind == "roll":
-            direction = np.array([0.0, np.sign(disturbance["vy"])])
-            threshold = REACTION_ROLL
+            dx, dy = 0.0, float(np.sign(disturbance["vy"]))
+            length, threshold = abs(dy), REACTION_ROLL
         else:
             return None
-        direction /= np.linalg.norm(direction)
-        if not 0 <= step < len(commands):
+        if not 0 <= step < len(commands) or length == 0.0:
             return None
-        arm = np.asarray(commands[step:], dtype=float)[:, 8:15]  # the right arm's joints
-        tool = env.unwrapped.tool_positions("right", arm)[:, :2]
-        hit = np.flatnonzero((tool - tool[0]) @ direction >= threshold)
+        if isinstance(commands, np.ndarray):
+            arm = commands[step:, 8:15]  # the right arm's joints
+        else:
+            arm = np.asarray(commands[step:], dtype=float)[:, 8:15]
+        tool = env.unwrapped.tool_positions("right", arm)
+        # the tool's displacement since step ``step`` along the unit direction
+        along = ((tool[:, 0] - tool[0, 0]) * dx + (tool[:, 1] - tool[0, 1]) * dy) / length
+        hit = np.flatnonzero(along >= threshold)
         return int(hit[0]) if hit.size else None
 
     def layouts(self) -> list[Layout]:
