@@ -184,6 +184,9 @@ class EpisodeOutcome:
     reacted: bool | None = None  # whether they did; None where the suite cannot tell
 
 
+_ONES: dict[tuple[int, Any], np.ndarray] = {}  # check_chunk's, by size and dtype
+
+
 def check_chunk(chunk: Any, action_shape: tuple[int, ...],
                 dtype: Any = np.float32) -> np.ndarray:
     """The policy's output as a (K, *action_shape) array of the action space's ``dtype``
@@ -214,8 +217,13 @@ def check_chunk(chunk: Any, action_shape: tuple[int, ...],
         raise PolicyFault(f"policy returned shape {array.shape}, expected (K, "
                           f"{', '.join(map(str, action_shape))}) with K >= 1")
     # One reduction is cheaper than an elementwise test; the sum of finite values is finite
-    # unless it overflows, and then the exact test decides.
-    if not math.isfinite(array.sum()) and not np.isfinite(array).all():
+    # unless it overflows, and then the exact test decides. The sum as a dot product with
+    # ones: the same number, without the Python layers of ndarray.sum.
+    flat = array.reshape(-1)
+    ones = _ONES.get((flat.size, flat.dtype))
+    if ones is None:
+        ones = _ONES[flat.size, flat.dtype] = np.ones(flat.size, flat.dtype)
+    if not math.isfinite(flat @ ones) and not np.isfinite(array).all():
         raise PolicyFault("policy returned non-finite actions (NaN or Inf)")
     return array
 

@@ -226,6 +226,8 @@ class EpisodeLatency:
     def estimate(self) -> int:
         """The next call's delay as the executor plans with it: the maximum of the recent
         ones (exact from the second call on under a fixed model)."""
+        if self._fixed is not None and self._recent:
+            return self._fixed  # every delay so far was the fixed one
         return max(self._recent) if self._recent else self._initial
 
 

@@ -138,12 +138,14 @@ def test_fixed_latency_is_deterministic(tmp_path):
 
 
 def test_measured_latency_of_a_really_slow_policy_costs_reward(tmp_path):
-    """Sleeping 60 ms a call (3 control steps) with measured latency loses reward."""
-    common = dict(episodes=1, max_steps=300, timing=Timing("simulated"))
-    fast = run(tmp_path, "fast.csv", policy="harness_policies:SleepyScripted",
-               policy_kwargs={"chunk": 10}, **common)
-    slow = run(tmp_path, "slow.csv", policy="harness_policies:SleepyScripted",
-               policy_kwargs={"chunk": 10, "delay_ms": 60.0}, **common)
+    """Sleeping 60 ms a call (3 control steps) with measured latency loses reward. The
+    reference is the same policy at 0 ms (a fixed model): its own compute time, measured,
+    would depend on the machine's load."""
+    common = dict(episodes=1, max_steps=300, policy="harness_policies:SleepyScripted")
+    fast = run(tmp_path, "fast.csv", policy_kwargs={"chunk": 10},
+               timing=Timing("simulated", latency_ms=0.0), **common)
+    slow = run(tmp_path, "slow.csv", policy_kwargs={"chunk": 10, "delay_ms": 60.0},
+               timing=Timing("simulated"), **common)
     assert float(slow.rows[0]["latency_ms_p50"]) >= 60.0
     assert int(slow.rows[0]["steps_during_inference"]) >= 3 * int(slow.rows[0]["inference_calls"])
     assert float(slow.rows[0]["cumulative_reward"]) < float(fast.rows[0]["cumulative_reward"])
