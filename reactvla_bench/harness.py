@@ -24,6 +24,7 @@ import numpy as np
 
 from .errors import SettingError
 from .executors import Executor, ExecutorSpec, parse_executor
+from .executors.base import runs_of
 from .latency import LatencyModel, parse_latency
 from .motion import motion_metrics, stack_commands
 from .policies.base import PolicyTraits, TaskSpec, traits_of
@@ -331,9 +332,7 @@ def run_episode(env: Any, policy: Any, env_id: str, seed: int, timing: Timing,
     keep = sent.append
     # an executor's run (Executor.run): the next steps' commands, sent without asking it
     # step by step; where it has none, it is asked every step
-    # (read from the class: a wrapper that forwards attributes has none of its own)
-    has_run = getattr(type(executor), "run", Executor.run) is not Executor.run
-    run = executor.run if has_run else None
+    run = runs_of(executor)
     block: Any = ()
     at = left = source = age = 0
     longest = 0

@@ -468,7 +468,8 @@ def asked_or_run(name: str, d: int | str, k: int, asked: bool, executor=None):
         calls[0] += 1
         return base.wants(self, t, expected)
 
-    attributes = {"wants": wants, **({"run": Executor.run} if asked else {})}
+    # a class that changes wants loses its inherited run (runs_of): declared again here
+    attributes = {"wants": wants, "run": Executor.run if asked else base.run}
     executor.__class__ = type("Counted" + base.__name__, (base,), attributes)
     env = ClockEnv(40)
     outcome = run_episode(env, RandomClockPolicy(k), "Clock", 0, timing,
@@ -521,6 +522,22 @@ def test_the_loop_ends_a_run_at_the_arrival_of_the_call_in_flight():
         fast = asked_or_run("async:s=4", d, 8, asked=False, executor=Overlooking(s=4))
         slow = asked_or_run("async:s=4", d, 8, asked=True)
         assert fast[0] == slow[0], d
+
+
+def test_a_subclass_that_changes_what_a_run_stands_for_is_asked_every_step():
+    """An inherited run is used only where no class below it changes wants, action, emit,
+    settle or accept (``runs_of``): the plug-in pause executor (its own wants) is asked
+    every step; continue and future, which change accept and emit, declare async's run
+    again (played both ways above); a wrapper that forwards attributes has none."""
+    from toy_executor import PauseExecutor
+
+    from reactvla_bench.executors import BUILTIN
+    from reactvla_bench.executors.base import runs_of
+
+    assert runs_of(PauseExecutor(pause=1)) is None
+    having = {name for name, cls in BUILTIN.items() if runs_of(cls()) is not None}
+    assert having == {"sync", "hold", "async", "continue", "rtc", "hard", "bid", "future"}
+    assert runs_of(Recording(parse_executor("async").build())) is None
 
 
 def test_runs_spare_the_loop_its_questions():

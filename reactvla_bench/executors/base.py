@@ -65,6 +65,26 @@ def check_horizon(name: str, s: Any, horizon: Any = None) -> Any:
     return s
 
 
+RUN_READS = ("wants", "action", "emit", "settle", "accept")  # what a run stands in for
+
+
+def runs_of(executor: Any) -> Any:
+    """The executor's ``run`` where the loop may use it, else None: where a class below
+    the one that defines ``run`` changes one of ``RUN_READS``, the inherited run may no
+    longer send what those would (a plug-in's ``wants`` with a pause, say), so that class
+    is asked every step unless it declares ``run`` again. Read from the class: a wrapper
+    that forwards attributes has no run of its own."""
+    mro = type(executor).__mro__
+    owner = next((cls for cls in mro if "run" in vars(cls)), None)
+    if owner is None or vars(owner)["run"] is vars(Executor)["run"]:
+        return None
+    for name in RUN_READS:
+        definer = next((cls for cls in mro if name in vars(cls)), None)
+        if definer is not None and definer is not owner and issubclass(definer, owner):
+            return None
+    return executor.run
+
+
 class Executor:
     """Base of the executors: options, the chunk in flight, the newest chunk and its
     emission under the stale-action rule, and the counters the results read (``stats``)."""
@@ -162,7 +182,9 @@ class Executor:
         ready); each comes from the chunk of step ``t``'s command, one step older than the
         one before. The harness then sends them without asking ``wants`` and ``action``
         step by step: the loop's cost per step is what the harness overhead counts. The
-        default, None, says nothing: the harness asks every step."""
+        default, None, says nothing: the harness asks every step. A subclass that changes
+        ``wants``, ``action``, ``emit``, ``settle`` or ``accept`` loses the run it inherits
+        (``runs_of``) unless it declares one again."""
         return None
 
     def _rows_until(self, t: int, end: int) -> np.ndarray | None:

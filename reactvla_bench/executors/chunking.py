@@ -175,6 +175,10 @@ class ContinueExecutor(AsyncExecutor):
             self.age += self._lag
         return action
 
+    # async's runs hold: a run's actions age one step a step from the first one's age, lag
+    # included (tests/test_executors.py plays it both ways)
+    run = AsyncExecutor.run
+
 
 # ACT's temporal ensembling: w_i = exp(-m i), i = 0 the oldest prediction, m = 0.01
 # (tonyzhaozh/act, imitate_episodes.py: k = 0.01; exp_weights normalised to sum 1).

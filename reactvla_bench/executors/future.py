@@ -110,3 +110,7 @@ class FutureExecutor(AsyncExecutor):
     def accept(self, origin: int, chunk: np.ndarray, t: int) -> None:
         super().accept(origin, chunk, t)
         self._called = self._calling
+
+    # async's runs hold (accept only records the call's step; a chunk waiting for its
+    # origin is pending, which ends a run): tests/test_executors.py plays it both ways
+    run = AsyncExecutor.run
