@@ -8,7 +8,8 @@ Runs the ``hold`` policy (the cheapest possible policy) in ``obs_mode="state"`` 
 real harness loop (``reactvla_bench.harness.run_episode``) and splits each episode's wall time
 into env steps, env resets, inference calls (with the executor's own work around them:
 RTC's prefix and weights are charged to its calls) and the rest: the harness's queueing,
-bookkeeping and per-episode metrics (``motion.py``, the suite's reaction time).
+bookkeeping and per-episode metrics (``motion.py``, the suite's reaction time; their share
+is also printed on its own, "of it metrics").
 Goal (the harness issue): under 2% outside env.step and infer; the reactivity issue asks the
 same with an executor in the loop and disturbances on (``--env RoboIMI-PickJump-v1``: its
 jump is drawn by the env at each reset). Both shares are printed: with the reset counted
@@ -68,7 +69,8 @@ def main() -> None:
     policy = ChunkedHold(args.chunk)
     timings = {name: Timing(executor=name, latency="" if name == "sync" else args.latency)
                for name in args.executors}
-    totals = {name: [0.0, 0.0, 0.0, 0.0, 0] for name in timings}  # wall, step, reset, infer, steps
+    # wall, step, reset, infer, steps, metrics
+    totals = {name: [0.0, 0.0, 0.0, 0.0, 0, 0.0] for name in timings}
     # built once and reset each episode, as the runner does (build.Player), which also
     # looks up the suite and reads the policy's traits once per run
     executors = {name: timing.executor_spec.build() for name, timing in timings.items()}
@@ -85,20 +87,23 @@ def main() -> None:
             total[2] += getattr(outcome, "env_reset_s", 0.0)  # 0 in versions before it
             total[3] += sum(outcome.latencies_s)
             total[4] += outcome.steps
+            total[5] += getattr(outcome, "metrics_s", 0.0)  # 0 in versions before it
     env.close()
     print(f"# harness overhead, {datetime.now(timezone.utc):%Y-%m-%d %H:%M} UTC, "
           f"{platform.node()}, reactvla-bench {reactvla_bench.__version__}")
     print(f"{args.env}, hold policy (chunk {args.chunk}), obs_mode=state, {args.episodes} "
           f"episodes per executor (latency {args.latency} for all but sync)")
-    print("| executor | steps | wall s | env.step | env.reset | infer | harness | us per step "
-          "| harness + reset |")
-    print("|---|---:|---:|---:|---:|---:|---:|---:|---:|")
-    for name, (wall, step, reset, infer, steps) in totals.items():
+    print("| executor | steps | wall s | env.step | env.reset | infer | harness | of it metrics "
+          "| us per step | harness + reset |")
+    print("|---|---:|---:|---:|---:|---:|---:|---:|---:|---:|")
+    for name, (wall, step, reset, infer, steps, metrics) in totals.items():
         other = wall - step - reset - infer
         print(f"| {timings[name].executor} | {steps} | {wall:.2f} | {step / wall:.1%} | "
               f"{reset / wall:.1%} | {infer / wall:.1%} | {other / wall:.2%} | "
-              f"{1e6 * other / steps:.1f} | {(other + reset) / wall:.2%} |")
-    print("harness: the share of wall time outside env.step, env.reset and infer (goal < 2%)")
+              f"{metrics / wall:.2%} | {1e6 * other / steps:.1f} | "
+              f"{(other + reset) / wall:.2%} |")
+    print("harness: the share of wall time outside env.step, env.reset and infer (goal < 2%); "
+          "of it metrics: the execution metrics and the reaction time after each episode")
 
 
 if __name__ == "__main__":

@@ -175,6 +175,7 @@ class EpisodeOutcome:
     term_steps: dict[str, int] = field(default_factory=dict)
     error: str = ""
     env_reset_s: float = 0.0  # wall seconds of env.reset (the env's work, not the harness's)
+    metrics_s: float = 0.0  # ... of the metrics after the episode (the harness's)
     delays: list[int] = field(default_factory=list)  # simulated timing: each call's, in steps
     chunk_horizon: int | None = None  # the longest chunk received
     # the executor's counters (Executor.stats) and the commands' (motion.motion_metrics)
@@ -460,6 +461,7 @@ def run_episode(env: Any, policy: Any, env_id: str, seed: int, timing: Timing,
         outcome.success = False
     outcome.steps_during_inference = during
     outcome.chunk_horizon = longest or None
+    measuring = time.perf_counter()
     try:
         outcome.executor_stats = executor.stats() if hasattr(executor, "stats") else {}
         commands, sources, ages = zip(*sent, strict=True) if sent else ((), (), ())
@@ -477,6 +479,7 @@ def run_episode(env: Any, policy: Any, env_id: str, seed: int, timing: Timing,
                 None if outcome.error else False)
     except Exception as error:  # noqa: BLE001 - a metric never costs the episode its row
         outcome.error = outcome.error or f"metrics raised {type(error).__name__}: {error}"
+    outcome.metrics_s = time.perf_counter() - measuring
     outcome.steps = steps
     outcome.env_step_s = env_time
     outcome.cumulative_reward = total
