@@ -210,9 +210,7 @@ class EpisodeLatency:
 
     def delay(self, measured_s: float) -> int:
         kind = self.model.kind
-        if self._fixed is not None:
-            steps = self._fixed
-        elif kind == "measured":
+        if kind == "measured":
             steps = steps_for(measured_s, self.period)
         elif kind == "scale":
             steps = steps_for(measured_s * self.model.value, self.period)

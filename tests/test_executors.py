@@ -511,7 +511,7 @@ def test_the_loop_ends_a_run_at_the_arrival_of_the_call_in_flight():
     from reactvla_bench.executors.chunking import AsyncExecutor
 
     class Overlooking(AsyncExecutor):
-        def _rows_until(self, t, end):
+        def _rows_until(self, t, end=None):
             pending, self._pending = self._pending, None
             try:
                 return super()._rows_until(t, end)

@@ -187,15 +187,18 @@ class Executor:
         (``runs_of``) unless it declares one again."""
         return None
 
-    def _rows_until(self, t: int, end: int) -> np.ndarray | None:
-        """The newest chunk's actions for the steps ``t + 1`` .. ``end - 1`` (``emit``'s),
-        None where there are none; ``end`` is capped at the step a pending chunk is ready."""
+    def _rows_until(self, t: int, end: int | None = None) -> np.ndarray | None:
+        """The newest chunk's actions for the steps ``t + 1`` .. ``end - 1`` (``emit``'s;
+        no ``end``: to the chunk's last), None where there are none; the run stops at the
+        step a pending chunk is ready."""
         pending, chunk = self._pending, self._chunk
-        if pending is not None and pending[0] < end:
-            end = pending[0]
         if chunk is None:
             return None
-        stop = min(end - self._origin, len(chunk))
+        stop = len(chunk)
+        if end is not None:
+            stop = min(stop, end - self._origin)
+        if pending is not None:
+            stop = min(stop, pending[0] - self._origin)
         start = t + 1 - self._origin
         return chunk[start:stop] if stop > start >= 1 else None
 

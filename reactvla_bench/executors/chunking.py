@@ -66,10 +66,7 @@ class HoldExecutor(Executor):
 
     def run(self, t: int, expected_delay: int) -> np.ndarray | None:
         # wants stays False while the chunk has the step and its share is not used up
-        end = self._origin + (len(self._chunk) if self._chunk is not None else 0)
-        if self._share is not None:
-            end = min(end, self._arrived + self._share)
-        return self._rows_until(t, end)
+        return self._rows_until(t, None if self._share is None else self._arrived + self._share)
 
 
 class SyncExecutor(HoldExecutor):
@@ -110,9 +107,7 @@ class AsyncExecutor(Executor):
         chunk = self._chunk
         if chunk is None:
             return True
-        due = self._due  # the step of the next call, kept while the estimate stands
-        if due is None or due[0] != expected_delay:
-            due = self._plan(chunk, expected_delay)
+        due = self._plan(chunk, expected_delay)
         if t >= due[1]:
             self._horizons.append(due[2])
             self._due = None
@@ -120,7 +115,11 @@ class AsyncExecutor(Executor):
         return False
 
     def _plan(self, chunk: np.ndarray, expected_delay: int) -> tuple[int, int, int]:
-        """(the estimate, the step of the next call, its s) for the newest ``chunk``."""
+        """(the estimate, the step of the next call, its s) for the newest ``chunk``, kept
+        while the estimate stands."""
+        due = self._due
+        if due is not None and due[0] == expected_delay:
+            return due
         start, span = self.cadence(chunk)
         s = min(self.horizon(self.s, expected_delay, span), span)
         self._due = (expected_delay, start + s, max(s, 0))
@@ -128,16 +127,9 @@ class AsyncExecutor(Executor):
 
     def run(self, t: int, expected_delay: int) -> np.ndarray | None:
         # wants stays False until the next call's step (a call in flight: until it is ready)
-        chunk = self._chunk
-        if chunk is None:
-            return None
-        end = t + 1 + len(chunk)  # the chunk's end bounds it anyway
-        if self._pending is None:
-            due = self._due
-            if due is None or due[0] != expected_delay:
-                due = self._plan(chunk, expected_delay)
-            end = due[1]
-        return self._rows_until(t, end)
+        if self._chunk is None or self._pending is not None:
+            return self._rows_until(t)
+        return self._rows_until(t, self._plan(self._chunk, expected_delay)[1])
 
     def cadence(self, chunk: np.ndarray) -> tuple[int, int]:
         """(the step the execution horizon counts from, the steps the chunk covers from

@@ -77,7 +77,7 @@ class ToolChain:
                 rotation, offset = entry[1] @ rotation, entry[1] @ offset + entry[2]
                 continue
             if self.start is None:
-                self.start = rotation @ np.zeros(3) + offset  # the site's point, fixed
+                self.start = offset  # the site's point, fixed
             else:
                 self.steps.append(("map", None if np.allclose(rotation, np.eye(3), rtol=0,
                                                               atol=1e-15) else rotation,

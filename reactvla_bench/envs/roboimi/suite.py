@@ -109,10 +109,7 @@ class RoboIMISuite(Suite):
             return None
         if not 0 <= step < len(commands) or length == 0.0:
             return None
-        if isinstance(commands, np.ndarray):
-            arm = commands[step:, 8:15]  # the right arm's joints
-        else:
-            arm = np.asarray(commands[step:], dtype=float)[:, 8:15]
+        arm = np.asarray(commands[step:])[:, 8:15]  # the right arm's joints (a view of an array)
         tool = env.unwrapped.tool_positions("right", arm)
         # the tool's displacement since step ``step`` along the unit direction
         along = ((tool[:, 0] - tool[0, 0]) * dx + (tool[:, 1] - tool[0, 1]) * dy) / length
