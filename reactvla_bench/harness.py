@@ -115,14 +115,18 @@ class Timing:
         return self._latency  # type: ignore[attr-defined]
 
 
-def count_terms(counts: dict[str, int], terms: dict[str, Any]) -> None:
-    """Add one step of ``terms`` to ``counts``: each term that is on (> 0) counts a step;
-    a ``stage`` term counts a step for the stage it is at (``stage 3``)."""
+_NUMBERS = (int, float, np.integer, np.floating)  # the reward terms counted
+
+
+def count_terms(counts: dict[str, int], terms: dict[str, Any], steps: int = 1) -> None:
+    """Add ``steps`` steps of ``terms`` to ``counts``: each term that is a number and on
+    (> 0) counts them; a ``stage`` term counts them for the stage it is at (``stage 3``).
+    Values that are not numbers (an array) are not counted."""
     for name, value in terms.items():
-        if not value or not isinstance(value, int | float) or value <= 0:
+        if not isinstance(value, _NUMBERS) or not value > 0:
             continue
         key = f"{name} {int(value)}" if name == "stage" else name
-        counts[key] = counts.get(key, 0) + 1
+        counts[key] = counts.get(key, 0) + steps
 
 
 class PolicyFault(Exception):
@@ -187,6 +191,7 @@ class EpisodeOutcome:
 
 
 _ONES: dict[tuple[int, Any], np.ndarray] = {}  # check_chunk's, by size and dtype
+_FLOAT32 = np.dtype(np.float32)
 
 
 def check_chunk(chunk: Any, action_shape: tuple[int, ...],
@@ -218,14 +223,25 @@ def check_chunk(chunk: Any, action_shape: tuple[int, ...],
     if array.shape[1:] != action_shape or array.shape[0] == 0:
         raise PolicyFault(f"policy returned shape {array.shape}, expected (K, "
                           f"{', '.join(map(str, action_shape))}) with K >= 1")
-    # One reduction is cheaper than an elementwise test; the sum of finite values is finite
-    # unless it overflows, and then the exact test decides. The sum as a dot product with
-    # ones: the same number, without the Python layers of ndarray.sum.
-    flat = array.reshape(-1)
-    ones = _ONES.get((flat.size, flat.dtype))
-    if ones is None:
-        ones = _ONES[flat.size, flat.dtype] = np.ones(flat.size, flat.dtype)
-    if not math.isfinite(flat @ ones) and not np.isfinite(array).all():
+    # One reduction is cheaper than an elementwise test: the sum of finite values is
+    # finite unless it overflows, and then the exact test decides. Right after a physics
+    # step a NumPy reduction costs more than a Python sum over the array's buffer
+    # (benchmarks/harness_overhead.py), and float32 values (each below 3.5e38) summed as
+    # Python floats do not overflow: for a C-contiguous float32 chunk, the common case,
+    # that sum is the test. Other chunks sum as np.dot with ones.
+    total = None
+    if array.dtype == _FLOAT32:
+        try:
+            total = sum(memoryview(array).cast("B").cast("f"))
+        except TypeError:  # not C-contiguous: no flat view of its buffer
+            pass
+    if total is None:
+        flat = array.reshape(-1)
+        ones = _ONES.get((flat.size, flat.dtype))
+        if ones is None:
+            ones = _ONES[flat.size, flat.dtype] = np.ones(flat.size, flat.dtype)
+        total = np.dot(flat, ones)
+    if not math.isfinite(total) and not np.isfinite(array).all():
         raise PolicyFault("policy returned non-finite actions (NaN or Inf)")
     return array
 
@@ -291,8 +307,9 @@ def run_episode(env: Any, policy: Any, env_id: str, seed: int, timing: Timing,
     cap = step_cap or DEFAULT_STEP_CAP
     shape = env.action_space.shape
     dtype = env.action_space.dtype if env.action_space.dtype is not None else np.float32
-    if np.dtype(dtype).kind == "f":
-        dtype = np.float32  # continuous actions travel as float32, whatever the space says
+    # continuous actions travel as float32, whatever the space says; a dtype instance,
+    # which check_chunk compares at less cost than a type
+    dtype = np.dtype(np.float32 if np.dtype(dtype).kind == "f" else dtype)
     model = timing.latency_model
     # an env without a control rate has no time to lose: every delay is 0 steps
     delays = model.episode(seed, period) if model is not None and period > 0.0 else None
@@ -342,6 +359,10 @@ def run_episode(env: Any, policy: Any, env_id: str, seed: int, timing: Timing,
     steps = during = 0
     env_time = total = 0.0
     best = -math.inf
+    # the reward terms are counted by runs of equal steps (most steps repeat the one
+    # before: a stage held), each run once it ends: a copy of its terms and its length
+    seen: dict | None = None
+    repeats = 0
     try:
         executor.reset()
         try:
@@ -430,8 +451,16 @@ def run_episode(env: Any, policy: Any, env_id: str, seed: int, timing: Timing,
                 best = reward
                 outcome.steps_to_max_reward = steps
             terms = info.get("reward_terms")
-            if terms:  # counted now: an env may reuse its dict from step to step
-                count_terms(outcome.term_steps, terms)
+            if terms:
+                try:
+                    fresh = terms != seen
+                except Exception:  # noqa: BLE001 - values that do not compare (arrays)
+                    fresh = True
+                if fresh:  # copied: an env may reuse its dict from step to step
+                    if repeats:
+                        count_terms(outcome.term_steps, seen, repeats)
+                    seen, repeats = dict(terms), 0
+                repeats += 1
             if info.get("is_success") and not outcome.success:
                 outcome.success = True
                 outcome.steps_to_success = steps
@@ -463,6 +492,8 @@ def run_episode(env: Any, policy: Any, env_id: str, seed: int, timing: Timing,
     outcome.chunk_horizon = longest or None
     measuring = time.perf_counter()
     try:
+        if repeats:  # the last run of reward terms
+            count_terms(outcome.term_steps, seen, repeats)
         outcome.executor_stats = executor.stats() if hasattr(executor, "stats") else {}
         commands, sources, ages = zip(*sent, strict=True) if sent else ((), (), ())
         # stacked once for the motion metrics and the reaction time (a list where the

@@ -57,45 +57,53 @@ def motion_metrics(commands: Sequence[Any] | np.ndarray, sources: Sequence[int],
     (``commands[t]`` is then the hold action), -2 where the executor does not say (one that
     sends its commands without ``Executor.emit``: the metrics of chunks are then None),
     ``ages[t]`` the executed action's age. ``commands``: the list the harness recorded, or
-    its ``stack_commands``."""
+    its ``stack_commands``.
+
+    The harness computes them after every episode, inside the overhead it is held to
+    (``benchmarks/harness_overhead.py``): the per-step records are walked once in Python
+    and the commands take six NumPy calls, each of which costs more than a Python step."""
     steps = len(commands)
     out: dict[str, Any] = dict.fromkeys(MOTION_METRICS)
     out["hold_steps"] = 0
     if steps == 0:
         return out
-    source = np.asarray(sources, dtype=np.int64)
-    held = source == -1
-    hold_steps = int(np.count_nonzero(held))
+    sources = sources.tolist() if isinstance(sources, np.ndarray) else list(sources)
+    hold_steps = sources.count(-1)
     out["hold_steps"] = hold_steps
     out["hold_fraction"] = hold_steps / steps
-    if source.min() < -1:
+    if min(sources) < -1:
         return out  # which chunk sent what is unknown
-    executed = ~held
     if period_s > 0:  # the chunks executed from: the sources but the hold's -1
         chunks = len(set(sources)) - (hold_steps > 0)
         out["effective_rate_hz"] = chunks / (steps * period_s)
+    # one walk: the executed steps' ages, and the steps at which the command's chunk
+    # changes (a held step keeps the chunk of the step before it)
+    age_sum, owner, change = 0.0, -1, []
+    for t, (source, age) in enumerate(zip(sources, ages, strict=True)):
+        if source != -1:
+            age_sum += age
+            if source != owner:
+                if owner >= 0:
+                    change.append(t)
+                owner = source
     if hold_steps < steps:
-        out["action_age_mean"] = float(
-            np.asarray(ages, dtype=np.float64)[executed].sum() / (steps - hold_steps))
+        out["action_age_mean"] = float(age_sum) / (steps - hold_steps)
     values = stack_commands(commands)
     if values is None:
         return out  # commands of a space that is not an array (a dict action): none
-    values = np.asarray(values if joints is None else values[:, list(joints)],
-                        dtype=np.float64)
-    # the chunk each step's command came from; a held step keeps the one before it (the
-    # last executed step's source, carried forward; -1 before the first)
-    index = np.where(executed, np.arange(steps), 0)
-    np.maximum.accumulate(index, out=index)
-    owner = np.where(executed[index], source[index], -1)
-    change = np.flatnonzero((owner[1:] != owner[:-1]) & (owner[:-1] >= 0)) + 1
-    if change.size:
-        step = values[change] - values[change - 1]
-        jumps = np.sqrt(np.einsum("ij,ij->i", step, step))
-        out["boundary_jump_mean"] = float(jumps.sum()) / jumps.size
-        out["boundary_jump_max"] = float(jumps.max())
+    if joints is not None:
+        values = values[:, list(joints)]
+    if steps < 2:
+        return out
+    # the first difference, in float64: the jumps are its rows at the changes, the jerk
+    # its second difference
+    first = np.subtract(values[1:], values[:-1], dtype=np.float64)
+    if change:
+        step = first[[t - 1 for t in change]]
+        jumps = [math.sqrt(x) for x in np.einsum("ij,ij->i", step, step).tolist()]
+        out["boundary_jump_mean"] = sum(jumps) / len(jumps)
+        out["boundary_jump_max"] = max(jumps)
     if steps >= 4 and period_s > 0:
-        third = values[1:] - values[:-1]
-        for _ in range(2):  # the third difference: the jerk times the period cubed
-            third = third[1:] - third[:-1]
+        third = np.diff(first, n=2, axis=0)  # the jerk times the period cubed
         out["jerk_rms"] = math.sqrt(float(np.vdot(third, third)) / third.size) / period_s ** 3
     return out

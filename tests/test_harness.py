@@ -159,6 +159,18 @@ def test_check_chunk():
             check_chunk(bad, (16,))
     with pytest.raises(PolicyFault, match="non-finite"):
         check_chunk(np.full((1, 16), np.inf), (16,))
+    # the float32 fast path (a sum over the buffer) and the other one (a view that is not
+    # C-contiguous, float64 converted) both find a single NaN or infinity
+    strided = np.zeros((3, 32), np.float32)[:, ::2]
+    strided[1, 5] = np.nan
+    lone = np.zeros((3, 16), np.float32)
+    lone[2, 15] = -np.inf
+    for bad in (strided, lone, np.asfortranarray(lone), lone.astype(np.float64)):
+        with pytest.raises(PolicyFault, match="non-finite"):
+            check_chunk(bad, (16,))
+    # large finite values are actions, not overflow
+    huge = np.full((4, 16), np.finfo(np.float32).max, np.float32)
+    assert check_chunk(huge, (16,)) is huge
 
 
 def test_latency_statistics_leave_out_warmup_calls():
@@ -227,6 +239,67 @@ def test_success_at_some_step_and_at_the_end_are_both_recorded():
     outcome = run_episode(_Blinking(), RandomPolicy(), "blinking", 0, Timing())
     assert outcome.success and outcome.steps_to_success == 3
     assert not outcome.success_at_end and outcome.steps == 6
+
+
+class _Staged(gym.Env):
+    """Reward terms that change in runs, in one dict reused and changed in place from step
+    to step (as an env may), with a step that has none and one whose values are arrays."""
+
+    observation_space = gym.spaces.Box(-1, 1, (2,), np.float32)
+    action_space = gym.spaces.Box(-1, 1, (2,), np.float32)
+    metadata = {"render_fps": 10}
+    STAGES = [1, 1, 1, 2, 2, 0, 2, None, 3, "arrays", 3, 3]
+
+    def reset(self, *, seed=None, options=None):
+        super().reset(seed=seed)
+        self.t, self.terms = 0, {}
+        return np.zeros(2, np.float32), {}
+
+    def step(self, action):
+        stage = self.STAGES[self.t]
+        self.t += 1
+        self.terms.clear()
+        if stage == "arrays":
+            self.terms.update(stage=3, grip=np.ones(2))
+        elif stage is not None:
+            self.terms.update(stage=stage, touch=int(stage >= 2))
+        done = self.t == len(self.STAGES)
+        return np.zeros(2, np.float32), 0.0, False, done, {"reward_terms": self.terms}
+
+
+def test_reward_terms_are_counted_step_by_step_whatever_the_env_does_with_its_dict():
+    """The harness counts the terms by runs of equal steps; the counts are those of each
+    step counted on its own, the last run included, and an episode cut short by a fault
+    counts the steps it played."""
+    from reactvla_bench.harness import count_terms, run_episode
+    from reactvla_bench.policies.simple import RandomPolicy
+
+    def by_step(stages):
+        counts = {}
+        for stage in stages:
+            if stage == "arrays":
+                count_terms(counts, {"stage": 3, "grip": np.ones(2)})
+            elif stage is not None:
+                count_terms(counts, {"stage": stage, "touch": int(stage >= 2)})
+        return counts
+
+    outcome = run_episode(_Staged(), RandomPolicy(), "staged", 0, Timing())
+    assert not outcome.error and outcome.steps == len(_Staged.STAGES)
+    assert outcome.term_steps == by_step(_Staged.STAGES) == {
+        "stage 1": 3, "stage 2": 3, "stage 3": 4, "touch": 6}
+
+    class Failing(RandomPolicy):  # raises at its 6th call: five steps played
+        calls = 0
+
+        def infer(self, obs):
+            self.calls += 1
+            if self.calls == 6:
+                raise RuntimeError("boom")
+            return super().infer(obs)
+
+    cut = run_episode(_Staged(), Failing(), "staged", 0, Timing())
+    assert "boom" in cut.error and cut.steps == 5
+    assert cut.term_steps == by_step(_Staged.STAGES[:5])
 
 
 def test_the_policy_is_told_the_env_state_layout_its_env_reports():

@@ -204,21 +204,35 @@ class Executor:
 
     # ------------------------------------------------------------------ the counters
 
-    def _measure(self) -> tuple[int, list[tuple[np.ndarray, np.ndarray]]]:
+    def _measure(self) -> tuple[int, list[float]]:
         """Of each arrival (after the episode, from ``_arrivals``: the loop only records):
         whether the chunk before it covered every step of its delay (the calls it did not,
-        ``feasible``), and over the delay's steps the new chunk's actions beside those the
-        old one executed then (their distance: for rtc, how closely it follows the frozen
-        prefix)."""
-        short, overlaps = 0, []
+        ``feasible``), and over the delay's steps the distance between the new chunk's
+        actions and those the old one executed then (for rtc, how closely it follows the
+        frozen prefix): the mean distance of each arrival with such steps. The distances
+        of all arrivals come from one array (a few NumPy calls for the episode: the harness
+        overhead counts them)."""
+        short, news, olds, counts = 0, [], [], []
         for previous, before, origin, chunk, t in self._arrivals:
             if not self.feasible(previous, before, origin, t):
                 short += 1
             first, last = max(origin, before), min(t, before + len(previous))
             if last > first:
-                overlaps.append((chunk[first - origin:last - origin],
-                                 previous[first - before:last - before]))
-        return short, overlaps
+                news.append(chunk[first - origin:last - origin])
+                olds.append(previous[first - before:last - before])
+                counts.append(last - first)
+        if not counts:
+            return short, []
+        new, old = np.concatenate(news), np.concatenate(olds)
+        if new.ndim != 2:  # chunks of scalars, or of actions that are not flat
+            new, old = new.reshape(len(new), -1), old.reshape(len(old), -1)
+        gap = np.subtract(new, old, dtype=np.float64)
+        distances = np.sqrt(np.einsum("ij,ij->i", gap, gap)).tolist()
+        means, at = [], 0
+        for count in counts:
+            means.append(sum(distances[at:at + count]) / count)  # over the delay's steps
+            at += count
+        return short, means
 
     def feasible(self, previous: np.ndarray, previous_origin: int, origin: int,
                  t: int) -> bool:
@@ -238,18 +252,8 @@ class Executor:
     def stats(self) -> dict[str, Any]:
         """The episode's executor counters: calls whose chunk could not cover its share,
         the mean execution horizon over the calls, the mean prefix distance."""
-        horizons, error = self._horizons, None
-        short, overlaps = self._measure()
-        if overlaps:
-            news, olds = zip(*overlaps, strict=True)
-            new, old = np.concatenate(news), np.concatenate(olds)
-            if new.ndim != 2:  # chunks of scalars, or of actions that are not flat
-                new, old = new.reshape(len(new), -1), old.reshape(len(old), -1)
-            gap = new.astype(np.float64) - old
-            distance = np.sqrt(np.einsum("ij,ij->i", gap, gap))
-            counts = np.array([len(n) for n in news])
-            starts = np.concatenate(([0], np.cumsum(counts[:-1])))
-            error = float((np.add.reduceat(distance, starts) / counts).mean())
+        horizons = self._horizons
+        short, means = self._measure()
         return {"infeasible_calls": self._infeasible + short,
                 "execute_horizon": sum(horizons) / len(horizons) if horizons else None,
-                "prefix_error_mean": error}
+                "prefix_error_mean": sum(means) / len(means) if means else None}
