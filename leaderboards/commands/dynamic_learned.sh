@@ -56,6 +56,8 @@ for task in ${TASKS:-PickJump PegMoving}; do
   # learned_sweep POLICY CHECKPOINT H KEY=VALUE...: the sync cell first; the executors only
   # where sync succeeds on at least 20 % of the seeds (below that the comparison is
   # uninformative, and a DP sweep costs hours of CPU), each verdict a line of $gate
+  # a gate's verdict, once however often the script resumes
+  verdict() { grep -qxF -- "$1" "$gate" || echo "$1" >> "$gate"; }
   learned_sweep() {
     local policy=$1 checkpoint=$2 horizon=$3 rate
     shift 3
@@ -73,12 +75,12 @@ print(f"{100 * sum(int(r['success']) for r in rows) / max(1, len(rows)):.0f}")
 PY
 )
     if [ "$rate" -ge 20 ]; then
-      echo "- $policy $*: $rate, swept" >> "$gate"
+      verdict "- $policy $*: $rate, swept"
       reactvla-bench sweep --policy "$policy" --checkpoint "$checkpoint" \
         --policy-kwargs "$@" --chunk-horizon "$horizon" --executor sync async rtc hard \
         "${sweep[@]}"
     else
-      echo "- $policy $*: $rate (< 20), not swept: uninformative" >> "$gate"
+      verdict "- $policy $*: $rate (< 20), not swept: uninformative"
     fi
   }
   for k in 2 5; do
