@@ -354,8 +354,6 @@ def run_episode(env: Any, policy: Any, env_id: str, seed: int, timing: Timing,
     block: Any = ()
     at = left = source = age = 0
     longest = 0
-    last_action: np.ndarray | None = None
-    done = False
     steps = during = 0
     env_time = total = 0.0
     best = -math.inf
@@ -375,58 +373,57 @@ def run_episode(env: Any, policy: Any, env_id: str, seed: int, timing: Timing,
             show(obs)
         if delays is not None:
             expected = delays.expected() if oracle else delays.estimate()
-        while not done:
-            running = left > 0
-            if running:  # a step of the executor's run: its chunk's next action, one older
+        # The common step is one of the executor's run: its chunk's next action, one older,
+        # and the env step; each line the loop runs per step is part of the overhead.
+        while True:
+            if left > 0:
                 action = block[at]
                 at += 1
                 left -= 1
                 age += 1
                 keep((action, source, age))
-                start_call = False
             else:
                 try:
                     start_call = steps >= busy_until and wants(steps, expected)
                 except Exception as error:  # noqa: BLE001 - an executor's fault: this episode
                     raise ExecutorFault(executor, error) from None
-            if start_call:
-                began = clock()
-                try:
-                    output = call(policy, obs, steps, expected)
-                except KeyboardInterrupt:
-                    raise
-                except BaseException as error:  # noqa: BLE001 - see PolicyFault
-                    raise PolicyFault(
-                        f"policy.{called} raised {type(error).__name__}: {error}") from None
-                latency = clock() - began
-                latencies.append(latency)
-                if served:
-                    outcome.server_s.append(policy.last_compute_s)
-                if batched:
-                    outcome.batch_sizes.append(policy.last_batch_size)
-                    outcome.queue_s.append(policy.last_queue_s)
-                if recorder is not None:
-                    recorder.on_infer(steps, latency)
-                chunk = check_chunk(output, shape, dtype)
-                if len(chunk) > longest:
-                    longest = len(chunk)
-                delay = 0
-                if delays is not None:
-                    delay = delays.delay(latency)
-                    called_delays.append(delay)
-                    expected = delays.expected() if oracle else delays.estimate()
-                busy_until = steps + delay
-                try:
-                    receive(chunk, steps, delay)
-                except Exception as error:  # noqa: BLE001
-                    raise ExecutorFault(executor, error) from None
-            if not running:
+                if start_call:
+                    began = clock()
+                    try:
+                        output = call(policy, obs, steps, expected)
+                    except KeyboardInterrupt:
+                        raise
+                    except BaseException as error:  # noqa: BLE001 - see PolicyFault
+                        raise PolicyFault(
+                            f"policy.{called} raised {type(error).__name__}: {error}") from None
+                    latency = clock() - began
+                    latencies.append(latency)
+                    if served:
+                        outcome.server_s.append(policy.last_compute_s)
+                    if batched:
+                        outcome.batch_sizes.append(policy.last_batch_size)
+                        outcome.queue_s.append(policy.last_queue_s)
+                    if recorder is not None:
+                        recorder.on_infer(steps, latency)
+                    chunk = check_chunk(output, shape, dtype)
+                    if len(chunk) > longest:
+                        longest = len(chunk)
+                    delay = 0
+                    if delays is not None:
+                        delay = delays.delay(latency)
+                        called_delays.append(delay)
+                        expected = delays.expected() if oracle else delays.estimate()
+                    busy_until = steps + delay
+                    try:
+                        receive(chunk, steps, delay)
+                    except Exception as error:  # noqa: BLE001
+                        raise ExecutorFault(executor, error) from None
                 try:
                     action = act(steps)
                 except Exception as error:  # noqa: BLE001
                     raise ExecutorFault(executor, error) from None
                 if action is None:  # no command for this step: the robot holds
-                    action = hold(env, last_action)
+                    action = hold(env, sent[-1][0] if sent else None)
                     keep((action, -1, 0.0))
                 else:  # chunks are not written to once returned (check_chunk)
                     source, age = executor.source, executor.age
@@ -471,13 +468,13 @@ def run_episode(env: Any, policy: Any, env_id: str, seed: int, timing: Timing,
                 outcome.error = f"env: {info['physics_error']}"
             if recorder is not None:
                 recorder.on_step(steps, obs, action, reward, info)
-            last_action = action
-            done = terminated or truncated
-            if not done and steps >= cap:
+            if terminated or truncated:
+                break
+            if steps >= cap:
                 outcome.error = (f"the env did not end the episode within {cap} steps "
                                  "(give it a step limit: max_steps)")
                 break
-            if observe is not None and not done:
+            if observe is not None:
                 show(obs)
         outcome.success_at_end = bool(steps and info.get("is_success"))
     except (PolicyFault, ExecutorFault) as fault:
