@@ -306,17 +306,19 @@ def run_episode(env: Any, policy: Any, env_id: str, seed: int, timing: Timing,
     period = 1.0 / task.control_hz if task.control_hz else 0.0
     cap = step_cap or DEFAULT_STEP_CAP
     shape = env.action_space.shape
-    dtype = env.action_space.dtype if env.action_space.dtype is not None else np.float32
     # continuous actions travel as float32, whatever the space says; a dtype instance,
     # which check_chunk compares at less cost than a type
-    dtype = np.dtype(np.float32 if np.dtype(dtype).kind == "f" else dtype)
+    space_dtype = env.action_space.dtype
+    dtype = np.dtype(np.float32 if space_dtype is None else space_dtype)
+    if dtype.kind == "f":
+        dtype = np.dtype(np.float32)
     model = timing.latency_model
     # an env without a control rate has no time to lose: every delay is 0 steps
     delays = model.episode(seed, period) if model is not None and period > 0.0 else None
 
-    # This loop runs once per control step: its own cost is the harness overhead that
-    # benchmarks/harness_overhead.py measures, so the common path (a chunk in hand) is two
-    # executor calls and the env step.
+    # The loop below runs once per control step: its own cost is the harness overhead that
+    # benchmarks/harness_overhead.py measures, so its common step, one of the executor's
+    # run (its chunk's next action, one older), is a few lines beside the env step.
     latencies = outcome.latencies_s
     # A policy with an observation history sees every observation, not only those it
     # acts on (Diffusion Policy's n_obs steps are consecutive control steps).
@@ -344,8 +346,8 @@ def run_episode(env: Any, policy: Any, env_id: str, seed: int, timing: Timing,
     expected = 0
     oracle = getattr(executor, "estimate", "max") == "oracle"
     called_delays = outcome.delays
-    # what each step sent, for the motion metrics (motion.py): (command, source, age), one
-    # append a step
+    # what each step sent, for the motion metrics (motion.py) and the hold (the last
+    # command): (command, source, age), one append a step
     sent: list[tuple[Any, int, float]] = []
     keep = sent.append
     # an executor's run (Executor.run): the next steps' commands, sent without asking it
@@ -373,8 +375,6 @@ def run_episode(env: Any, policy: Any, env_id: str, seed: int, timing: Timing,
             show(obs)
         if delays is not None:
             expected = delays.expected() if oracle else delays.estimate()
-        # The common step is one of the executor's run: its chunk's next action, one older,
-        # and the env step; each line the loop runs per step is part of the overhead.
         while True:
             if left > 0:
                 action = block[at]
