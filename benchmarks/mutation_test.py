@@ -253,6 +253,9 @@ MUTATIONS += [
     Mutation("harness", "a run's reward terms kept as the env's dict, not copied",
              "reactvla_bench/harness.py", "seen, repeats = dict(terms), 0",
              "seen, repeats = terms, 0"),
+    Mutation("harness", "a held step repeats the first command, not the last",
+             "reactvla_bench/harness.py", "hold(env, sent[-1][0] if sent else None)",
+             "hold(env, sent[0][0] if sent else None)"),
     Mutation("harness", "array-valued reward terms end the episode", "reactvla_bench/harness.py",
              "if not isinstance(value, _NUMBERS) or not value > 0:",
              "if not value or not isinstance(value, _NUMBERS):"),
@@ -276,6 +279,7 @@ TESTS = {
     "reactivity": ["tests/test_executors.py", "tests/test_reactivity.py",
                    "tests/test_guidance_calibration.py", "tests/test_results_v2.py"],
     "harness": ["tests/test_harness.py::test_check_chunk",
+                "tests/test_harness.py::test_a_held_step_repeats_the_last_command_sent",
                 "tests/test_harness.py::"
                 "test_reward_terms_are_counted_step_by_step_whatever_the_env_does_with_its_dict",
                 "tests/test_roboimi_scores.py"],

@@ -355,3 +355,44 @@ def test_a_replayed_chunk_is_the_recording_from_its_call_on(tmp_path):
     assert calls([0, 7])[1] == list(range(7, 17))  # async: the overlap again
     assert calls([0, 14])[1] == list(range(10, 20))  # hold: resumes where it stopped
     assert calls([0, 10, 20, 30])[3] == [29] * 10  # past the end: the last action
+
+
+class _Recording(gym.Env):
+    """Records every action it is sent; ends after 9 steps."""
+
+    observation_space = gym.spaces.Box(-1, 1, (2,), np.float32)
+    action_space = gym.spaces.Box(-10, 10, (2,), np.float32)
+    metadata = {"render_fps": 50}
+
+    def reset(self, *, seed=None, options=None):
+        super().reset(seed=seed)
+        self.sent = []
+        return np.zeros(2, np.float32), {}
+
+    def step(self, action):
+        self.sent.append(float(action[0]))
+        return np.zeros(2, np.float32), 0.0, False, len(self.sent) == 9, {}
+
+
+def test_a_held_step_repeats_the_last_command_sent():
+    """The default hold is a zero-order hold: while the policy thinks, the robot is sent
+    the command of the step before (zeros before the first)."""
+    from reactvla_bench.harness import run_episode
+
+    class Counting:  # a chunk of four actions, each the call's number
+        calls = 0
+
+        def reset(self, task):
+            pass
+
+        def infer(self, obs):
+            self.calls += 1
+            return np.full((4, 2), float(self.calls), np.float32)
+
+    env = _Recording()
+    outcome = run_episode(env, Counting(), "recording", 0,
+                          Timing(executor="hold", latency="steps:2"))
+    assert not outcome.error
+    # calls at steps 0, 4 and 8, each ready two steps later (held meanwhile), then the
+    # chunk's actions meant for the two steps left of it
+    assert env.sent == [0.0, 0.0, 1.0, 1.0, 1.0, 1.0, 2.0, 2.0, 2.0]
