@@ -15,6 +15,9 @@
 #     (benchmarks/learning_curves.py);
 #   - gate: sync success on 3000..3099 first; below 20 % the executors are not swept and
 #     leaderboards/dynamic_learned_<task>_gate.md says so (a DP sweep costs hours of CPU);
+#   - POLICIES (default "reactvla diffusion") picks which learned policies train and sweep:
+#     Diffusion Policy's 8000 steps do not converge (issue 32), so its part can wait for a
+#     converged run;
 # Everything resumes: trainings from their checkpoints, runs from their rows. Run from the
 # repository root; TASKS="PickJump" ... & TASKS="PegMoving" ... with OMP_NUM_THREADS=1 uses
 # two cores. Checkpoints go to ck/dynamic/<task>/. The tasks: Pick-Jump (the box jumps before
@@ -33,7 +36,7 @@ for task in ${TASKS:-PickJump PegMoving}; do
     --image-size 96 --out "demos/dynamic/$task.hdf5"
   [ -f "demos/dynamic/$task-val.hdf5" ] || reactvla-bench collect --env "$env" --episodes 10 \
     --seed 500 --image-size 96 --out "demos/dynamic/$task-val.hdf5"
-  for policy in reactvla diffusion; do
+  for policy in ${POLICIES:-reactvla diffusion}; do
     dir=ck/dynamic/$task/$policy-state-s0
     # a run whose snapshot is selected is done: its selected snapshot, selected.json and
     # training log are committed (git add -f), so a fresh clone sweeps without retraining
@@ -46,8 +49,6 @@ for task in ${TASKS:-PickJump PegMoving}; do
       --out "leaderboards/curves/dynamic_${task}_${policy}_validation.csv" \
       --plot "leaderboards/curves/dynamic_${task}_${policy}.png"
   done
-  reactvla=$(selected "ck/dynamic/$task/reactvla-state-s0")
-  diffusion=$(selected "ck/dynamic/$task/diffusion-state-s0")
   sweep=(--env "$env" --delay-steps 0,1,2,3,4 --execute-horizon d,H/2 --episodes "$episodes"
          --seed 3000 "${state[@]}" --out "$out")
   gate=${out%.csv}_gate.md
@@ -83,10 +84,16 @@ PY
       verdict "- $policy $*: $rate (< 20), not swept: uninformative"
     fi
   }
-  for k in 2 5; do
-    learned_sweep reactvla "$reactvla" 16 n_action_steps=16 inference_steps=$k
+  for policy in ${POLICIES:-reactvla diffusion}; do
+    checkpoint=$(selected "ck/dynamic/$task/$policy-state-s0")
+    if [ "$policy" = reactvla ]; then
+      for k in 2 5; do
+        learned_sweep reactvla "$checkpoint" 16 n_action_steps=16 inference_steps=$k
+      done
+    else
+      learned_sweep diffusion "$checkpoint" 15 n_action_steps=15 sampler=ddim inference_steps=10
+    fi
   done
-  learned_sweep diffusion "$diffusion" 15 n_action_steps=15 sampler=ddim inference_steps=10
   reactvla-bench sweep --policy scripted --policy-kwargs replan=True chunk=16 \
     --chunk-horizon 16 --executor sync async hold "${sweep[@]}"
   reactvla-bench leaderboard "$out" --table reactivity --metric success \
