@@ -187,9 +187,9 @@ MUTATIONS += [
     Mutation("reactivity", "the executor is told the true next delay", "reactvla_bench/harness.py",
              "                    expected = delays.expected() if oracle else delays.estimate()",
              "                    expected = delays.expected()"),
-    Mutation("reactivity", "boundary jumps counted at held steps", "reactvla_bench/motion.py",
-             "        if source != -1:\n            age_sum += age",
-             "        if True:\n            age_sum += age"),
+    Mutation("reactivity", "a held step ends its chunk's run (no boundary after a hold)",
+             "reactvla_bench/motion.py", "            hold_steps += n\n",
+             "            hold_steps += n\n            owner = -1\n"),
     Mutation("reactivity", "guidance not capped at 1 per step (pigdm as the default)",
              "reactvla_bench/policies/common/guidance.py",
              'if guidance == "capped" and step_length * weight > 1.0:',
@@ -216,13 +216,20 @@ MUTATIONS += [
              "reactvla_bench/harness.py", "left = min(left, busy_until - 1 - steps)",
              "left = min(left, busy_until - steps)"),
     Mutation("reactivity", "a run's actions do not age", "reactvla_bench/harness.py",
-             "                age += 1\n", "                age += 0\n"),
+             "keep((block, left, source, age + 1))", "keep((block, left, source, age))"),
+    Mutation("reactivity", "an episode that ends inside a run keeps its unsent commands",
+             "reactvla_bench/harness.py",
+             "        if left:  # the episode ended inside a run",
+             "        if False:  # the episode ended inside a run"),
     # --- the execution metrics of issue 31, item 5: one planted bug each
     Mutation("metrics", "hold fraction counts the executed steps", "reactvla_bench/motion.py",
              'out["hold_fraction"] = hold_steps / steps',
              'out["hold_fraction"] = (steps - hold_steps) / steps'),
     Mutation("metrics", "effective rate counts steps, not chunks", "reactvla_bench/motion.py",
-             "chunks = len(set(sources))", "chunks = len(sources)"),
+             'out["effective_rate_hz"] = len(chunks) / (steps * period_s)',
+             'out["effective_rate_hz"] = (steps - hold_steps) / (steps * period_s)'),
+    Mutation("metrics", "a run's ages all its first's", "reactvla_bench/motion.py",
+             "age if n == 1 else n * age + n * (n - 1) / 2", "age if n == 1 else n * age"),
     Mutation("metrics", "action age averaged over held steps too", "reactvla_bench/motion.py",
              "float(age_sum) / (steps - hold_steps)", "float(age_sum) / steps"),
     Mutation("metrics", "boundary jump measured one step late", "reactvla_bench/motion.py",
@@ -244,18 +251,17 @@ MUTATIONS += [
              'float(row["steps_to_success"] or row["steps"])',
              'float(row["steps_to_success"] or 0)'),
     # --- the harness's own work per chunk and per step, made cheaper for issue 31, item 6
-    Mutation("harness", "the float32 chunk's finiteness test always passes",
-             "reactvla_bench/harness.py",
-             'total = sum(memoryview(array).cast("B").cast("f"))', "total = 0.0"),
+    Mutation("harness", "the chunk's finiteness test always passes",
+             "reactvla_bench/harness.py", "total = np.vdot(array, array)", "total = 0.0"),
     Mutation("harness", "the last run of reward terms not counted", "reactvla_bench/harness.py",
              "        if repeats:  # the last run of reward terms\n",
              "        if False:  # the last run of reward terms\n"),
     Mutation("harness", "a run's reward terms kept as the env's dict, not copied",
              "reactvla_bench/harness.py", "seen, repeats = dict(terms), 0",
              "seen, repeats = terms, 0"),
-    Mutation("harness", "a held step repeats the first command, not the last",
-             "reactvla_bench/harness.py", "hold(env, sent[-1][0] if sent else None)",
-             "hold(env, sent[0][0] if sent else None)"),
+    Mutation("harness", "a held step is not told the last command sent",
+             "reactvla_bench/harness.py", "action = hold(env, last)",
+             "action = hold(env, None)"),
     Mutation("harness", "array-valued reward terms end the episode", "reactvla_bench/harness.py",
              "if not isinstance(value, _NUMBERS) or not value > 0:",
              "if not value or not isinstance(value, _NUMBERS):"),
@@ -284,6 +290,7 @@ TESTS = {
                 "test_reward_terms_are_counted_step_by_step_whatever_the_env_does_with_its_dict",
                 "tests/test_roboimi_scores.py"],
     "metrics": ["tests/test_executors.py::test_the_motion_metrics_of_a_hand_made_episode",
+                "tests/test_executors.py::test_the_motion_metrics_of_runs_as_the_harness_records_them",
                 "tests/test_executors.py::test_the_prefix_error_of_a_hand_made_episode",
                 "tests/test_reactivity.py",
                 "tests/test_roboimi_dynamic.py::"
@@ -349,7 +356,14 @@ def main() -> int:
                 print(f"error: {mutation.path}: the fragment for '{mutation.bug}' occurs "
                       f"{text.count(mutation.old)} times, not once", file=sys.stderr)
                 return 2
-            target.write_text(text.replace(mutation.old, mutation.new))
+            mutated = text.replace(mutation.old, mutation.new)
+            try:  # a bug that does not compile proves nothing of the tests
+                compile(mutated, str(target), "exec")
+            except SyntaxError as error:
+                print(f"error: '{mutation.bug}' does not compile ({error.msg}, line "
+                      f"{error.lineno})", file=sys.stderr)
+                return 2
+            target.write_text(mutated)
             passed, first = run_tests(work, TESTS[mutation.policy])
             survived += passed
             caught = "**survived**" if passed else f"`{first}`"

@@ -26,7 +26,7 @@ from .errors import SettingError
 from .executors import Executor, ExecutorSpec, parse_executor
 from .executors.base import runs_of
 from .latency import LatencyModel, parse_latency
-from .motion import motion_metrics, stack_commands
+from .motion import episode_commands, run_metrics
 from .policies.base import PolicyTraits, TaskSpec, traits_of
 
 TIMING_MODES = ("sync", "simulated")
@@ -182,16 +182,12 @@ class EpisodeOutcome:
     metrics_s: float = 0.0  # ... of the metrics after the episode (the harness's)
     delays: list[int] = field(default_factory=list)  # simulated timing: each call's, in steps
     chunk_horizon: int | None = None  # the longest chunk received
-    # the executor's counters (Executor.stats) and the commands' (motion.motion_metrics)
+    # the executor's counters (Executor.stats) and the commands' (motion.run_metrics)
     executor_stats: dict[str, Any] = field(default_factory=dict)
     motion: dict[str, Any] = field(default_factory=dict)
     disturbance_step: int | None = None  # the step info["disturbance"] came at
     reaction_steps: int | None = None  # steps until the commands turned to the disturbance
     reacted: bool | None = None  # whether they did; None where the suite cannot tell
-
-
-_ONES: dict[tuple[int, Any], np.ndarray] = {}  # check_chunk's, by size and dtype
-_FLOAT32 = np.dtype(np.float32)
 
 
 def check_chunk(chunk: Any, action_shape: tuple[int, ...],
@@ -223,24 +219,12 @@ def check_chunk(chunk: Any, action_shape: tuple[int, ...],
     if array.shape[1:] != action_shape or array.shape[0] == 0:
         raise PolicyFault(f"policy returned shape {array.shape}, expected (K, "
                           f"{', '.join(map(str, action_shape))}) with K >= 1")
-    # One reduction is cheaper than an elementwise test: the sum of finite values is
-    # finite unless it overflows, and then the exact test decides. Right after a physics
-    # step a NumPy reduction costs more than a Python sum over the array's buffer
-    # (benchmarks/harness_overhead.py), and float32 values (each below 3.5e38) summed as
-    # Python floats do not overflow: for a C-contiguous float32 chunk, the common case,
-    # that sum is the test. Other chunks sum as np.dot with ones.
-    total = None
-    if array.dtype == _FLOAT32:
-        try:
-            total = sum(memoryview(array).cast("B").cast("f"))
-        except TypeError:  # not C-contiguous: no flat view of its buffer
-            pass
-    if total is None:
-        flat = array.reshape(-1)
-        ones = _ONES.get((flat.size, flat.dtype))
-        if ones is None:
-            ones = _ONES[flat.size, flat.dtype] = np.ones(flat.size, flat.dtype)
-        total = np.dot(flat, ones)
+    # One reduction is cheaper than an elementwise test: the sum of squares of finite values
+    # is finite unless it overflows (values above about 1e19), and then the exact test
+    # decides. Right after a physics step the loop's Python and NumPy run from cold caches
+    # (benchmarks/harness_overhead.py), where np.vdot, which flattens its arguments itself,
+    # is the cheapest reduction measured.
+    total = np.vdot(array, array)
     if not math.isfinite(total) and not np.isfinite(array).all():
         raise PolicyFault("policy returned non-finite actions (NaN or Inf)")
     return array
@@ -346,15 +330,17 @@ def run_episode(env: Any, policy: Any, env_id: str, seed: int, timing: Timing,
     expected = 0
     oracle = getattr(executor, "estimate", "max") == "oracle"
     called_delays = outcome.delays
-    # what each step sent, for the motion metrics (motion.py) and the hold (the last
-    # command): (command, source, age), one append a step
-    sent: list[tuple[Any, int, float]] = []
-    keep = sent.append
+    # what the steps sent, for the motion metrics (motion.episode_commands): (command, 0,
+    # source, age) at a step the executor was asked about, (block, n, source, age) for the
+    # n steps of a run, whose commands are block[:n]
+    records: list[tuple[Any, int, int, float]] = []
+    keep = records.append
+    action: Any = None  # the last command sent: what a held step repeats
     # an executor's run (Executor.run): the next steps' commands, sent without asking it
     # step by step; where it has none, it is asked every step
     run = runs_of(executor)
     block: Any = ()
-    at = left = source = age = 0
+    at = left = 0
     longest = 0
     steps = during = 0
     env_time = total = 0.0
@@ -380,8 +366,6 @@ def run_episode(env: Any, policy: Any, env_id: str, seed: int, timing: Timing,
                 action = block[at]
                 at += 1
                 left -= 1
-                age += 1
-                keep((action, source, age))
             else:
                 try:
                     start_call = steps >= busy_until and wants(steps, expected)
@@ -418,16 +402,17 @@ def run_episode(env: Any, policy: Any, env_id: str, seed: int, timing: Timing,
                         receive(chunk, steps, delay)
                     except Exception as error:  # noqa: BLE001
                         raise ExecutorFault(executor, error) from None
+                last = action
                 try:
                     action = act(steps)
                 except Exception as error:  # noqa: BLE001
                     raise ExecutorFault(executor, error) from None
                 if action is None:  # no command for this step: the robot holds
-                    action = hold(env, sent[-1][0] if sent else None)
-                    keep((action, -1, 0.0))
+                    action = hold(env, last)
+                    keep((action, 0, -1, 0.0))
                 else:  # chunks are not written to once returned (check_chunk)
                     source, age = executor.source, executor.age
-                    keep((action, source, age))
+                    keep((action, 0, source, age))
                     if run is not None:
                         try:
                             block = run(steps, expected)
@@ -436,6 +421,8 @@ def run_episode(env: Any, policy: Any, env_id: str, seed: int, timing: Timing,
                         left, at = (0 if block is None else len(block)), 0
                         if busy_until > steps:  # a call in flight: until it is ready
                             left = min(left, busy_until - 1 - steps)
+                        if left:  # one step older each
+                            keep((block, left, source, age + 1))
             if steps < busy_until:  # the policy is still thinking: the robot does not wait
                 during += 1
             began = clock()
@@ -492,12 +479,13 @@ def run_episode(env: Any, policy: Any, env_id: str, seed: int, timing: Timing,
         if repeats:  # the last run of reward terms
             count_terms(outcome.term_steps, seen, repeats)
         outcome.executor_stats = executor.stats() if hasattr(executor, "stats") else {}
-        commands, sources, ages = zip(*sent, strict=True) if sent else ((), (), ())
+        if left:  # the episode ended inside a run: its last left steps were not sent
+            rows, n, source, age = records[-1]
+            records[-1:] = [(rows, n - left, source, age)] if n > left else []
         # stacked once for the motion metrics and the reaction time (a list where the
         # commands are not arrays of one size)
-        stacked = stack_commands(commands)
-        commands = commands if stacked is None else stacked
-        outcome.motion = motion_metrics(commands, sources, ages, period, joints)
+        commands, runs = episode_commands(records)
+        outcome.motion = run_metrics(commands, runs, period, joints)
         measures = getattr(suite, "reacts_to", None)
         if applied is not None and measures is not None and measures(applied):
             outcome.reaction_steps = suite.reaction_steps(env, applied, commands,

@@ -1,7 +1,8 @@
 """What the commands of an episode say about its execution (docs/architecture.md, "Latency
-and execution"), computed once after the episode from what the harness recorded each step:
-the command sent, the origin of the chunk it came from (``source``, the step of the
-observation the chunk was computed from), its age and whether the robot held.
+and execution"), computed once after the episode from what the harness recorded: the
+commands sent, the origin of the chunk they came from (``source``, the step of the
+observation the chunk was computed from), their age and whether the robot held, one record
+per step the executor was asked about and one per run (``episode_commands``).
 
 - ``hold_fraction``: steps with no command from the executor (the robot held), of all;
 - ``effective_rate_hz``: chunks that had at least one action executed, per simulated second;
@@ -50,42 +51,102 @@ def stack_commands(commands: Sequence[Any]) -> np.ndarray | None:
     return flat.reshape(steps, -1)
 
 
+def episode_commands(records: Sequence[tuple[Any, int, int, float]]) -> tuple[Any, tuple]:
+    """The commands and runs of an episode from the harness's records, one per run of
+    steps: ``(rows, n, source, age)``, ``n = 0`` for one command (``rows`` is the command),
+    else the ``n`` commands ``rows[:n]`` of consecutive steps, all from the chunk of origin
+    ``source``, the first at age ``age`` and each next one step older (an executor's run).
+    Returns the commands (``stack_commands``'s array, or a list where they are not arrays
+    of one size) and the runs ``(counts, sources, ages)`` of ``run_metrics``."""
+    if not records:
+        return [], ((), (), ())
+    rows, counts, sources, ages = zip(*records, strict=True)
+    # each record's number of steps: 1 for one command
+    lengths = (1,) * len(counts) if not any(counts) else [n or 1 for n in counts]
+    runs, steps = (lengths, sources, ages), sum(lengths)
+    try:  # one concatenation of the flat commands: actions that are arrays of one size
+        first = rows[0] if counts[0] == 0 else rows[0][0]
+        if first.ndim == 1 and not any(counts):  # a command per step (no run)
+            flat = np.concatenate(rows)
+        elif first.ndim == 1:  # flat actions: only the runs are reshaped
+            flat = np.concatenate([command if n == 0 else command[:n].reshape(-1)
+                                   for command, n in zip(rows, counts, strict=True)])
+        else:
+            flat = np.concatenate([command.reshape(-1) if n == 0 else command[:n].reshape(-1)
+                                   for command, n in zip(rows, counts, strict=True)])
+        if flat.dtype != object and flat.size == steps * first.size:
+            return flat.reshape(steps, -1), runs
+    except (AttributeError, TypeError, ValueError):
+        pass  # commands that are not arrays (a dict action), or of different sizes
+    commands: list[Any] = []
+    for command, n in zip(rows, counts, strict=True):
+        if n == 0:
+            commands.append(command)
+        else:
+            commands.extend(command[:n])
+    stacked = stack_commands(commands)
+    return (commands if stacked is None else stacked), runs
+
+
 def motion_metrics(commands: Sequence[Any] | np.ndarray, sources: Sequence[int],
                    ages: Sequence[float], period_s: float,
                    joints: Sequence[int] | None = None) -> dict[str, Any]:
     """The metrics above from per-step records: ``sources[t]`` is -1 where the robot held
     (``commands[t]`` is then the hold action), -2 where the executor does not say (one that
     sends its commands without ``Executor.emit``: the metrics of chunks are then None),
-    ``ages[t]`` the executed action's age. ``commands``: the list the harness recorded, or
-    its ``stack_commands``.
+    ``ages[t]`` the executed action's age. ``commands``: a list of actions, or their
+    ``stack_commands``. (``run_metrics`` with a run per step.)"""
+    if isinstance(sources, np.ndarray):
+        sources = sources.tolist()
+    if len(sources) != len(ages):
+        raise ValueError(f"{len(sources)} sources for {len(ages)} ages")
+    return run_metrics(commands, ([1] * len(sources), sources, ages), period_s, joints)
+
+
+def run_metrics(commands: Sequence[Any] | np.ndarray,
+                runs: tuple[Sequence[int], Sequence[int], Sequence[float]], period_s: float,
+                joints: Sequence[int] | None = None) -> dict[str, Any]:
+    """The metrics above from runs of steps, ``runs = (counts, sources, ages)``: run ``i``
+    is ``counts[i]`` >= 1 consecutive steps whose commands came from the chunk of origin ``sources[i]`` (-1: the robot
+    held; -2: the executor does not say, one that sends without ``Executor.emit``: the
+    metrics of chunks are then None), the first at age ``ages[i]``, each next one step
+    older (a run of one step may have any age: a merged action's weighted one).
+    ``commands``: one per step.
 
     The harness computes them after every episode, inside the overhead it is held to
-    (``benchmarks/harness_overhead.py``): the per-step records are walked once in Python
-    and the commands take six NumPy calls, each of which costs more than a Python step."""
+    (``benchmarks/harness_overhead.py``): its records are runs (an executor's run is one),
+    walked once in Python, and the commands take six NumPy calls, each of which costs
+    more than a Python step."""
     steps = len(commands)
     out: dict[str, Any] = dict.fromkeys(MOTION_METRICS)
     out["hold_steps"] = 0
     if steps == 0:
         return out
-    sources = sources.tolist() if isinstance(sources, np.ndarray) else list(sources)
-    hold_steps = sources.count(-1)
-    out["hold_steps"] = hold_steps
-    out["hold_fraction"] = hold_steps / steps
-    if min(sources) < -1:
-        return out  # which chunk sent what is unknown
-    if period_s > 0:  # the chunks executed from: the sources but the hold's -1
-        chunks = len(set(sources)) - (hold_steps > 0)
-        out["effective_rate_hz"] = chunks / (steps * period_s)
-    # one walk: the executed steps' ages, and the steps at which the command's chunk
-    # changes (a held step keeps the chunk of the step before it)
-    age_sum, owner, change = 0.0, -1, []
-    for t, (source, age) in enumerate(zip(sources, ages, strict=True)):
-        if source != -1:
-            age_sum += age
+    # one walk: the held steps, the executed steps' ages, the chunks executed from and the
+    # steps at which the command's chunk changes (a held step keeps the chunk of the step
+    # before it)
+    hold_steps, age_sum, owner, change, t, known = 0, 0.0, -1, [], 0, True
+    chunks: set[int] = set()
+    for n, source, age in zip(*runs, strict=True):
+        if source == -1:
+            hold_steps += n
+        elif source < -1:
+            known = False
+        else:
+            # ages age, age + 1, ..., age + n - 1
+            age_sum += age if n == 1 else n * age + n * (n - 1) / 2
             if source != owner:
+                chunks.add(source)
                 if owner >= 0:
                     change.append(t)
                 owner = source
+        t += n
+    out["hold_steps"] = hold_steps
+    out["hold_fraction"] = hold_steps / steps
+    if not known:
+        return out  # which chunk sent what is unknown
+    if period_s > 0:  # chunks with at least one action executed, per simulated second
+        out["effective_rate_hz"] = len(chunks) / (steps * period_s)
     if hold_steps < steps:
         out["action_age_mean"] = float(age_sum) / (steps - hold_steps)
     values = stack_commands(commands)

@@ -439,7 +439,7 @@ class Suite:
         """Control steps from a disturbance (``info["disturbance"]``, applied before step
         ``step``) until the episode's ``commands`` turn to it; None if they never do. Asked
         only of the disturbances ``reacts_to`` accepts. ``commands``: a (steps, n) array of
-        the flat commands (``motion.stack_commands``), or their list where they are not
+        the flat commands (``motion.episode_commands``), or their list where they are not
         arrays of one size."""
         return None
 

@@ -685,6 +685,34 @@ def test_the_motion_metrics_of_a_hand_made_episode():
     assert got["boundary_jump_max"] == pytest.approx(5.0) and got["hold_steps"] == 3
 
 
+def test_the_motion_metrics_of_runs_as_the_harness_records_them():
+    """The harness records a run of steps once (``motion.episode_commands``): the same
+    7-step episode as per-step records and as runs gives the same commands and metrics,
+    and a run's ages go up by one a step."""
+    from reactvla_bench.motion import episode_commands, motion_metrics, run_metrics
+
+    hold = np.array([0.0, 9], np.float32)
+    first = np.array([[9, 9], [9, 9], [1.0, 9], [2.0, 9], [3.0, 9]], np.float32)  # origin 0
+    second = np.array([[9, 9], [4.0, 9], [6.0, 9], [99, 99]], np.float32)  # origin 4
+    # steps 0, 1 held; step 2 first[2] (age 2), a run of first[3:5] (ages 3, 4); step 5
+    # second[1] (age 1), a run of one, second[2] (age 2): its block's last row not sent
+    records = [(hold, 0, -1, 0.0), (hold, 0, -1, 0.0), (first[2], 0, 0, 2.0),
+               (first[3:], 2, 0, 3.0), (second[1], 0, 4, 1.0), (second[2:], 1, 4, 2.0)]
+    commands, runs = episode_commands(records)
+    assert commands.tolist() == [[0, 9], [0, 9], [1, 9], [2, 9], [3, 9], [4, 9], [6, 9]]
+    got = run_metrics(commands, runs, 0.02, joints=[0])
+    assert got == motion_metrics(list(commands), [-1, -1, 0, 0, 0, 4, 4],
+                                 [0, 0, 2, 3, 4, 1, 2], 0.02, joints=[0])
+    assert got["hold_steps"] == 2
+    assert got["action_age_mean"] == pytest.approx((2 + 3 + 4 + 1 + 2) / 5)
+    assert got["effective_rate_hz"] == pytest.approx(2 / (7 * 0.02))
+    assert got["boundary_jump_max"] == pytest.approx(1.0)  # |4 - 3| at step 5
+    # commands that are not arrays of one size come back as a list, the metrics of
+    # chunks still counted
+    mixed, runs = episode_commands([(hold, 0, -1, 0.0), ({"grip": 1}, 0, 0, 0.0)])
+    assert isinstance(mixed, list) and run_metrics(mixed, runs, 0.02)["hold_steps"] == 1
+
+
 def test_the_sweep_grid_of_execution_horizons_and_its_infeasible_cells():
     from reactvla_bench.cli import horizon_cells
 
