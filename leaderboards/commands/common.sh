@@ -2,3 +2,19 @@
 # selected RUN: the snapshot that benchmarks/learning_curves.py selected for training run RUN
 selected() { python -c "import json,sys; print(json.load(open(sys.argv[1]))['snapshot'])" \
   "$1/selected.json"; }
+# training_note RUN...: a line per training run on how far it trained, for the tables that
+# show its selected snapshot (a run selected at the last snapshot of its budget is labelled
+# not converged: its validation may still have been improving; issue 32 gives the stopping
+# rules)
+training_note() { python - "$@" <<'PY'
+import json, pathlib, sys
+for run in map(pathlib.Path, sys.argv[1:]):
+    chosen = json.loads((run / "selected.json").read_text())
+    last = max(int(p.name.split("_")[1]) for p in (run / "snapshots").glob("step_*"))
+    verdict = ("the last snapshot of its budget: not converged" if chosen["step"] == last
+               else f"of {last} steps trained")
+    print(f"- Training: `{run.name}` selected by {chosen['rule']} at step {chosen['step']} "
+          f"({chosen['score']} {chosen['validation_score']:g} % on the validation seeds), "
+          f"{verdict}.")
+PY
+}

@@ -99,4 +99,7 @@ PY
   reactvla-bench leaderboard "$out" --table reactivity --metric success \
     --out "${out%.csv}.md"
   reactvla-bench leaderboard "$out" --table reactivity-cells --out "${out%.csv}_cells.md"
+  runs=()
+  for policy in ${POLICIES:-reactvla diffusion}; do runs+=("ck/dynamic/$task/$policy-state-s0"); done
+  for table in "${out%.csv}.md" "${out%.csv}_cells.md"; do training_note "${runs[@]}" >> "$table"; done
 done
