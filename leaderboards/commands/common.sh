@@ -10,7 +10,9 @@ training_note() { python - "$@" <<'PY'
 import json, pathlib, sys
 for run in map(pathlib.Path, sys.argv[1:]):
     chosen = json.loads((run / "selected.json").read_text())
-    last = max(int(p.name.split("_")[1]) for p in (run / "snapshots").glob("step_*"))
+    # the last step trained, from the training log (committed with the selected snapshot)
+    *_, final = (run / "training" / "log.csv").read_text().split()
+    last = int(final.split(",")[0])
     verdict = ("the last snapshot of its budget: not converged" if chosen["step"] == last
                else f"of {last} steps trained")
     print(f"- Training: `{run.name}` selected by {chosen['rule']} at step {chosen['step']} "

@@ -21,15 +21,16 @@
 # Everything resumes: trainings from their checkpoints, runs from their rows. Run from the
 # repository root; TASKS="PickJump" ... & TASKS="PegMoving" ... with OMP_NUM_THREADS=1 uses
 # two cores. Checkpoints go to ck/dynamic/<task>/. The tasks: Pick-Jump (the box jumps before
-# the grasp) and Peg-Moving (the socket moves all episode: the one task whose expert loses
-# success within d <= 4, README "Dynamic tasks").
+# the grasp), Catch (the cylinder rolls) and Peg-Moving (the socket moves all episode: the one
+# task whose expert loses success within d <= 4, README "Dynamic tasks"; ReactVLA at this
+# budget fails its gate there).
 set -euo pipefail
 source "$(dirname "$0")/common.sh"  # selected
 steps=${STEPS:-8000}
 episodes=${EPISODES:-100}
 state=(--env-kwargs obs_mode=state)
 mkdir -p demos/dynamic leaderboards/curves
-for task in ${TASKS:-PickJump PegMoving}; do
+for task in ${TASKS:-PickJump Catch PegMoving}; do
   env=RoboIMI-$task-v1
   out=leaderboards/dynamic_learned_$task.csv
   [ -f "demos/dynamic/$task.hdf5" ] || reactvla-bench collect --env "$env" --episodes 100 \
