@@ -43,6 +43,7 @@ R = "reactvla_bench/policies/reactvla/"
 A = "reactvla_bench/policies/act/"
 D = "reactvla_bench/policies/diffusion/"
 X = "reactvla_bench/executors/"
+N = "reactvla_bench/policies/common/normalize.py"
 MUTATIONS = [
     # --- ReactVLA: the bugs the reproduction issue lists, and a few more
     Mutation("reactvla", "iMF tangent taken along r instead of t", R + "imf.py",
@@ -265,6 +266,16 @@ MUTATIONS += [
     Mutation("harness", "array-valued reward terms end the episode", "reactvla_bench/harness.py",
              "if not isinstance(value, _NUMBERS) or not value > 0:",
              "if not value or not isinstance(value, _NUMBERS):"),
+    # --- the normaliser's rule for constant dimensions (Diffusion Policy's)
+    Mutation("normalizer", "constant-dimension threshold 1e-6, not the reference's 1e-4",
+             N, "RANGE_EPS = 1e-4", "RANGE_EPS = 1e-6"),
+    Mutation("normalizer", "a constant dimension centred a unit above its value", N,
+             "torch.where(constant, first, first + span)", "first + span"),
+    Mutation("normalizer", "an older checkpoint loaded with the new rule", N,
+             "state_dict.setdefault(key, torch.tensor(LEGACY_RANGE_EPS, dtype=torch.float64))",
+             "state_dict.setdefault(key, torch.tensor(RANGE_EPS, dtype=torch.float64))"),
+    Mutation("normalizer", "the rule not read back from the checkpoint", N,
+             "        self._eps = float(state_dict[key])\n", "\n"),
 ]
 
 
@@ -295,6 +306,7 @@ TESTS = {
                 "tests/test_reactivity.py",
                 "tests/test_roboimi_dynamic.py::"
                 "test_reaction_steps_on_a_hand_made_command_sequence"],
+    "normalizer": ["tests/test_normalize.py"],
 }
 
 

@@ -1,10 +1,20 @@
 """Min-max normalisation of states and actions to [-1, 1], with the dataset's statistics as
-buffers, so they travel inside the checkpoint."""
+buffers, so they travel inside the checkpoint, and so does the rule for constant dimensions
+(``range_eps``)."""
 
 from __future__ import annotations
 
 import torch
 from torch import nn
+
+# Diffusion Policy's rule for a dimension that does not vary (real-stanford/diffusion_policy,
+# diffusion_policy/model/common/normalizer.py, ``_fit(range_eps=1e-4)``): where its range is
+# below this, the scale is 1 and its value maps to 0 (x - min), not to a boundary of [-1, 1].
+RANGE_EPS = 1e-4
+# the rule of checkpoints saved before ``range_eps`` was a buffer (their state dict lacks
+# it): the range clamped at 1e-6, so a constant dimension maps to -1 and any deviation from
+# it is multiplied by 2e6
+LEGACY_RANGE_EPS = 0.0
 
 
 class Normalizer(nn.Module):
@@ -20,6 +30,15 @@ class Normalizer(nn.Module):
             # min/max or mean/std, by mode; the names stay the same so checkpoints are uniform
             self.register_buffer(f"{key}_min", -torch.ones(dim))
             self.register_buffer(f"{key}_max", torch.ones(dim))
+        self.register_buffer("range_eps", torch.tensor(RANGE_EPS, dtype=torch.float64))
+        self._eps = RANGE_EPS  # the buffer's value, read once (not at every call: a GPU sync)
+
+    def _load_from_state_dict(self, state_dict, prefix, *args, **kwargs):
+        # a checkpoint from before the rule was saved keeps the rule it was trained with
+        key = prefix + "range_eps"
+        state_dict.setdefault(key, torch.tensor(LEGACY_RANGE_EPS, dtype=torch.float64))
+        super()._load_from_state_dict(state_dict, prefix, *args, **kwargs)
+        self._eps = float(state_dict[key])
 
     def keys(self) -> list[str]:
         return [name[: -len("_min")] for name, _ in self.named_buffers() if name.endswith("_min")]
@@ -39,9 +58,15 @@ class Normalizer(nn.Module):
 
     def _scale(self, key: str):
         first, second = getattr(self, f"{key}_min"), getattr(self, f"{key}_max")
-        if self.mode == "min_max":  # x in [low, high] -> [-1, 1]; constant dims map to -1
-            span = torch.clamp(second - first, min=1e-6) / 2.0
-            return first + span, span
+        if self.mode == "min_max":  # x in [low, high] -> [-1, 1]
+            eps = self._eps
+            if eps == LEGACY_RANGE_EPS:
+                span = torch.clamp(second - first, min=1e-6) / 2.0
+                return first + span, span
+            width = second - first
+            constant = width < eps  # scale 1, the value maps to 0 (RANGE_EPS)
+            span = torch.where(constant, torch.ones_like(width), width / 2.0)
+            return torch.where(constant, first, first + span), span
         return first, torch.clamp(second, min=1e-2)  # ACT clips std at 1e-2 (act/utils.py)
 
     def normalize(self, key: str, x: torch.Tensor) -> torch.Tensor:
