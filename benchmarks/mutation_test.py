@@ -44,6 +44,7 @@ A = "reactvla_bench/policies/act/"
 D = "reactvla_bench/policies/diffusion/"
 X = "reactvla_bench/executors/"
 N = "reactvla_bench/policies/common/normalize.py"
+C = "reactvla_bench/convergence.py"
 MUTATIONS = [
     # --- ReactVLA: the bugs the reproduction issue lists, and a few more
     Mutation("reactvla", "iMF tangent taken along r instead of t", R + "imf.py",
@@ -276,6 +277,22 @@ MUTATIONS += [
              "state_dict.setdefault(key, torch.tensor(RANGE_EPS, dtype=torch.float64))"),
     Mutation("normalizer", "the rule not read back from the checkpoint", N,
              "        self._eps = float(state_dict[key])\n", "\n"),
+    # --- the stopping rules (issue 32)
+    Mutation("convergence", "any rise of the success rate counts as a gain", C,
+             "return value >= bar + rule.success_gain - 1e-12", "return value > bar"),
+    Mutation("convergence", "one stalled score stops the run", C,
+             "stalled = all(count >= rule.window", "stalled = any(count >= rule.window"),
+    Mutation("convergence", "the window one snapshot longer", C,
+             "all(count >= rule.window for", "all(count > rule.window for"),
+    Mutation("convergence", "the samplers' ratio inverted", C,
+             "ratio = chosen.ddim_error / chosen.ddpm_error",
+             "ratio = chosen.ddpm_error / chosen.ddim_error"),
+    Mutation("convergence", "the earlier snapshot selected on a tie", C,
+             "key=lambda p: (p.success, p.step))", "key=lambda p: (p.success, -p.step))"),
+    Mutation("convergence", "a run at its budget not labelled", C,
+             "if not converged and last >= budget:", "if False:"),
+    Mutation("convergence", "the bar stays at the first measurement", C,
+             "            bar, at = value, point.step\n", "            at = point.step\n"),
 ]
 
 
@@ -307,6 +324,7 @@ TESTS = {
                 "tests/test_roboimi_dynamic.py::"
                 "test_reaction_steps_on_a_hand_made_command_sequence"],
     "normalizer": ["tests/test_normalize.py"],
+    "convergence": ["tests/test_convergence.py"],
 }
 
 

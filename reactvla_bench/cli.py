@@ -763,6 +763,9 @@ def cmd_train(args: argparse.Namespace) -> int:
         raise UsageError("--val-data must not be one of the --data files")
     if args.steps < 1:
         raise UsageError(f"--steps must be at least 1, got {args.steps}")
+    if args.stop_at is not None and not 0 < args.stop_at <= args.steps:
+        raise UsageError(f"--stop-at must be between 1 and --steps ({args.steps}), got "
+                         f"{args.stop_at}")
     module, _, function = TRAINERS[args.policy].partition(":")
     try:
         train = getattr(importlib.import_module(module), function)
@@ -775,7 +778,9 @@ def cmd_train(args: argparse.Namespace) -> int:
         result = train(args.data, args.out, config_name=args.config, steps=args.steps,
                        batch_size=args.batch_size, device=args.device, resume=args.resume,
                        seed=args.seed, checkpoint_every=args.checkpoint_every,
-                       val_data=args.val_data, snapshots=args.snapshots, **overrides)
+                       val_data=args.val_data, snapshots=args.snapshots,
+                       **({} if args.stop_at is None else {"stop_at": args.stop_at}),
+                       **overrides)
     except (ValueError, TypeError, KeyError) as error:
         raise UsageError(f"cannot train: {error}") from None
     print(f"trained {result.steps} steps in {time.perf_counter() - started:.0f} s "
@@ -942,6 +947,9 @@ def build_parser() -> argparse.ArgumentParser:
     fit.add_argument("--config", default="small", help="named configuration: small, paper, tiny "
                                                       "(and state for reactvla)")
     fit.add_argument("--steps", type=int, default=5000, help="optimiser steps in total")
+    fit.add_argument("--stop-at", type=int, default=None, metavar="N",
+                     help="stop (and save) at step N of the --steps schedule; --resume with "
+                          "the same --steps goes on from there")
     fit.add_argument("--batch-size", type=int, default=None, help="default: the config's")
     fit.add_argument("--device", default="cpu")
     fit.add_argument("--seed", type=int, default=0)

@@ -3,13 +3,17 @@
 selected() { python -c "import json,sys; print(json.load(open(sys.argv[1]))['snapshot'])" \
   "$1/selected.json"; }
 # training_note RUN...: a line per training run on how far it trained, for the tables that
-# show its selected snapshot (a run selected at the last snapshot of its budget is labelled
-# not converged: its validation may still have been improving; issue 32 gives the stopping
-# rules)
+# show its selected snapshot: the label of its stopping rule where it was trained by
+# benchmarks/train_until_converged.py (reactvla_bench/convergence.py); otherwise a run
+# selected at the last snapshot of its budget is labelled not converged (its validation may
+# still have been improving)
 training_note() { python - "$@" <<'PY'
 import json, pathlib, sys
 for run in map(pathlib.Path, sys.argv[1:]):
     chosen = json.loads((run / "selected.json").read_text())
+    if "training" in chosen:
+        print(f"- Training: `{run.name}` {chosen['training']['label']}")
+        continue
     # the last step trained, from the training log (committed with the selected snapshot)
     *_, final = (run / "training" / "log.csv").read_text().split()
     last = int(final.split(",")[0])

@@ -138,7 +138,14 @@ def train(recipe: Recipe, data: list[str], out: str, config_name: str = "small",
           steps: int = 5000, batch_size: int | None = None, device: str = "cpu",
           resume: bool = False, seed: int = 0, checkpoint_every: int = 1000,
           progress: bool = True, val_data: list[str] | None = None, snapshots: bool = False,
-          **overrides) -> TrainResult:
+          stop_at: int | None = None, **overrides) -> TrainResult:
+    """Train (or, with ``resume``, go on training) ``recipe``'s model on ``data`` into
+    ``out``, on a schedule of ``steps`` optimiser steps; with ``stop_at``, stop and save at
+    that step of the schedule (a later call with the same ``steps`` and ``resume`` goes on
+    from it, as ``benchmarks/train_until_converged.py`` does between its evaluations)."""
+    if stop_at is not None and not 0 < stop_at <= steps:
+        raise ValueError(f"stop_at must be in 1..steps ({steps}), got {stop_at}")
+    end = steps if stop_at is None else stop_at
     out_dir = Path(out)
     training_dir = out_dir / "training"
     if resume and (training_dir / "training_state.json").is_file():
@@ -163,7 +170,7 @@ def train(recipe: Recipe, data: list[str], out: str, config_name: str = "small",
         load_weights(model, training_dir, device)
         load_weights(ema, out_dir, device)
         start_step = load_optimizer(training_dir, optimizer)["step"]
-        if start_step >= steps:  # already trained this far: nothing to add, nothing to log
+        if start_step >= end:  # already trained this far: nothing to add, nothing to log
             return TrainResult(out_dir, 0, 0.0, float("nan"), _best_validation(out_dir))
     scheduler = torch.optim.lr_scheduler.LambdaLR(
         optimizer, lambda s: cosine_with_warmup(s, config.warmup_steps, steps,
@@ -180,8 +187,10 @@ def train(recipe: Recipe, data: list[str], out: str, config_name: str = "small",
 
     def save(step: int) -> None:
         saving = time.perf_counter()
+        # the samples an epoch passes over (training windows), for the epochs of a label
         meta = {"train_steps": step, "batch_size": batch_size,
-                "data": [Path(p).name for p in data]}
+                "data": [Path(p).name for p in data], "train_samples": len(dataset),
+                "schedule_steps": steps}
         if val_data:
             meta["val_data"] = [Path(p).name for p in val_data]
         save_checkpoint(out_dir, ema, recipe.policy, config, meta)
@@ -203,7 +212,7 @@ def train(recipe: Recipe, data: list[str], out: str, config_name: str = "small",
             "val_loss": "" if val is None else f"{val:.5f}"})
         recent.clear()
 
-    bar = tqdm(range(start_step, steps), initial=start_step, total=steps, disable=not progress,
+    bar = tqdm(range(start_step, end), initial=start_step, total=steps, disable=not progress,
                desc=f"train {recipe.policy}", unit="step")
     for step in bar:
         indices = torch.randint(len(dataset), (batch_size,), generator=generator)
@@ -218,11 +227,11 @@ def train(recipe: Recipe, data: list[str], out: str, config_name: str = "small",
         loss_value = loss.item()
         recent.append(loss_value)
         bar.set_postfix(loss=f"{loss_value:.4f}", lr=f"{scheduler.get_last_lr()[0]:.2e}")
-        if (step + 1) % checkpoint_every == 0 and step + 1 < steps:
+        if (step + 1) % checkpoint_every == 0 and step + 1 < end:
             save(step + 1)
     bar.close()
-    save(steps)
-    return TrainResult(out_dir, steps - start_step, time.perf_counter() - began, loss_value,
+    save(end)
+    return TrainResult(out_dir, end - start_step, time.perf_counter() - began, loss_value,
                        _best_validation(out_dir))
 
 

@@ -1,0 +1,198 @@
+"""Train a learned policy until its stopping rule says it stopped improving, across
+interruptions and machines.
+
+    python benchmarks/train_until_converged.py --policy diffusion \\
+        --data demos/dynamic/PickJump.hdf5 --val-data demos/dynamic/PickJump-val.hdf5 \\
+        --out ck/dynamic/PickJump/diffusion-state-s0-long --config state \\
+        --env RoboIMI-PickJump-v1 --env-kwargs obs_mode=state --val-seed 500 \\
+        --every 2000 --budget 60000
+
+The run trains on the schedule of ``--budget`` steps (``reactvla-bench train --steps BUDGET
+--stop-at N --resume --snapshots``), stopping every ``--every`` steps to score the new
+snapshot: ``--val-episodes`` validation rollouts (seeds ``--val-seed`` on, the policy's own
+sampler), the validation loss of ``OUT/training/log.csv`` and, for Diffusion Policy, the offline
+joint error of 10 DDIM and 100 DDPM steps on the first ``--offline-demos`` validation demos
+(``benchmarks/offline_action_error.py``'s measure). Then the method's rule
+(``reactvla_bench/convergence.py``) judges the curve; the run stops when it converged or when
+the budget ran out. Every figure is kept as it is made (``OUT/convergence.csv``, the
+rollouts in ``OUT/convergence_rollouts.csv``), so a run stopped anywhere resumes where it
+was, on this machine or another that has ``OUT``.
+
+At the end (and after every snapshot) ``OUT/convergence.json`` holds the verdict and the
+label every table shows beside the run's rows; ``OUT/selected.json`` (the form of
+``benchmarks/learning_curves.py``, with ``training``: the label, steps, epochs, wall-clock
+and the rule) names the selected snapshot. ``--judge-only`` trains nothing: it scores the
+snapshots already made (of a run trained elsewhere) and judges them.
+"""
+
+from __future__ import annotations
+
+import argparse
+import csv
+import json
+import sys
+from pathlib import Path
+
+import numpy as np
+
+from reactvla_bench.cli import parse_key_values
+from reactvla_bench.config import RunConfig
+from reactvla_bench.convergence import RULES, Point, judge, label
+from reactvla_bench.evaluate import evaluate
+from reactvla_bench.policies.common.training import read_log
+
+COLUMNS = ("step", "success", "val_loss", "ddim_error", "ddpm_error")
+
+
+def read_points(path: Path) -> dict[int, Point]:
+    if not path.is_file():
+        return {}
+    with path.open(newline="") as handle:
+        return {int(row["step"]): Point(int(row["step"]), **{
+            key: float(row[key]) if row[key] else None for key in COLUMNS[1:]})
+            for row in csv.DictReader(handle)}
+
+
+def append_point(path: Path, point: Point) -> None:
+    fresh = not path.is_file()
+    with path.open("a", newline="") as handle:
+        writer = csv.writer(handle)
+        if fresh:
+            writer.writerow(COLUMNS)
+        writer.writerow([point.step] + ["" if getattr(point, key) is None
+                                        else f"{getattr(point, key):.6g}"
+                                        for key in COLUMNS[1:]])
+
+
+def offline_error(policy: str, snapshot: Path, demos: list[dict], env_id: str,
+                  instruction: str, **kwargs) -> float:
+    """The mean absolute joint error of the executed actions along the demos' states
+    (``offline_action_error.chunk_errors``; the grippers, indices 7 and 15, left out)."""
+    sys.path.insert(0, str(Path(__file__).parent))
+    from offline_action_error import chunk_errors
+
+    import torch
+
+    from reactvla_bench.registry import make_policy
+
+    torch.manual_seed(0)
+    model = make_policy(policy, checkpoint=str(snapshot), **kwargs)
+    errors = []
+    for demo in demos:
+        errors += chunk_errors(model, demo, env_id, instruction)[0]
+    every = np.array(errors)
+    joints = [i for i in range(every.shape[1]) if i not in (7, 15)]
+    return float(every[:, joints].mean())
+
+
+def main() -> int:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--policy", required=True, choices=sorted(RULES))
+    parser.add_argument("--data", nargs="+", required=True)
+    parser.add_argument("--val-data", nargs="+", required=True)
+    parser.add_argument("--out", required=True, help="the run's folder")
+    parser.add_argument("--config", default="state")
+    parser.add_argument("--config-kwargs", nargs="*", default=[], metavar="KEY=VALUE")
+    parser.add_argument("--seed", type=int, default=0, help="training seed")
+    parser.add_argument("--env", required=True)
+    parser.add_argument("--env-kwargs", nargs="*", default=[], metavar="KEY=VALUE")
+    parser.add_argument("--val-seed", type=int, required=True, help="first validation seed")
+    parser.add_argument("--val-episodes", type=int, default=20)
+    parser.add_argument("--every", type=int, default=2000, help="steps between snapshots")
+    parser.add_argument("--budget", type=int, required=True, help="the schedule's steps")
+    parser.add_argument("--offline-demos", type=int, default=5,
+                        help="Diffusion Policy: validation demos of the samplers' errors")
+    parser.add_argument("--judge-only", action="store_true",
+                        help="train nothing: score and judge the snapshots already made")
+    args = parser.parse_args()
+    if args.every < 1 or args.budget < args.every:
+        raise SystemExit("error: --every must be >= 1 and --budget at least --every")
+    rule = RULES[args.policy]
+    run = Path(args.out)
+    env_kwargs = parse_key_values(args.env_kwargs, "--env-kwargs")
+    overrides = parse_key_values(args.config_kwargs, "--config-kwargs")
+    points_path = run / "convergence.csv"
+    points = read_points(points_path)
+    demos = env_id = instruction = None
+    verdict = None
+    for target in range(args.every, args.budget + 1, args.every):
+        snapshot = run / "snapshots" / f"step_{target:06d}"
+        if not (snapshot / "config.json").is_file():
+            if args.judge_only:
+                break
+            from reactvla_bench.cli import TRAINERS
+            import importlib
+
+            module, _, function = TRAINERS[args.policy].partition(":")
+            train = getattr(importlib.import_module(module), function)
+            train(args.data, str(run), config_name=args.config, steps=args.budget,
+                  resume=True, seed=args.seed, checkpoint_every=args.every,
+                  val_data=args.val_data, snapshots=True, stop_at=target, **overrides)
+        if target not in points:
+            report = evaluate(RunConfig(
+                policy=args.policy, env_id=args.env, out=str(run / "convergence_rollouts.csv"),
+                checkpoint=str(snapshot), episodes=args.val_episodes, seed=args.val_seed,
+                env_kwargs=env_kwargs))
+            if report.errors:
+                print(f"error: an episode of {snapshot} failed; see "
+                      f"{run / 'convergence_rollouts.csv'}", file=sys.stderr)
+                return 3
+            success = float(np.mean([int(row["success"]) for row in report.rows]))
+            log = {int(row["step"]): row for row in read_log(run)}
+            loss = log.get(target, {}).get("val_loss") or None
+            ddim = ddpm = None
+            if rule.sampler_factor is not None:
+                if demos is None:
+                    sys.path.insert(0, str(Path(__file__).parent))
+                    from offline_action_error import read_demos
+
+                    env_id, instruction, demos = read_demos(args.val_data[0])
+                    demos = demos[: args.offline_demos]
+                # DDPM over every training timestep (the reference's sampler: 100 in the
+                # state config), DDIM over 10 of them
+                timesteps = json.loads((snapshot / "config.json").read_text())["config"][
+                    "train_timesteps"]
+                ddim = offline_error(args.policy, snapshot, demos, env_id, instruction,
+                                     sampler="ddim", inference_steps=min(10, timesteps))
+                ddpm = offline_error(args.policy, snapshot, demos, env_id, instruction,
+                                     sampler="ddpm", inference_steps=timesteps)
+            points[target] = Point(target, success, None if loss is None else float(loss),
+                                   ddim, ddpm)
+            append_point(points_path, points[target])
+        verdict = judge(rule, points.values(), args.budget)
+        write_verdict(run, rule, verdict, args)
+        point = points[target]
+        print(f"step {target}: success {point.success:.2f}, val loss {point.val_loss}, "
+              f"DDIM/DDPM error {point.ddim_error}/{point.ddpm_error}: {verdict.reason}",
+              flush=True)
+        if verdict.converged:
+            break
+    if verdict is None:
+        raise SystemExit(f"error: {run} has no snapshot to judge")
+    print(json.loads((run / "convergence.json").read_text())["label"])
+    return 0
+
+
+def write_verdict(run: Path, rule, verdict, args) -> None:
+    meta = json.loads((run / "snapshots" / f"step_{verdict.last_step:06d}" /
+                       "config.json").read_text())
+    samples, batch = meta.get("train_samples"), meta.get("batch_size")
+    epochs = verdict.last_step * batch / samples if samples and batch else None
+    log = {int(row["step"]): row for row in read_log(run)}
+    wall = float(log[verdict.last_step]["wall_s"]) if verdict.last_step in log else None
+    text = label(verdict, epochs=epochs, wall_s=wall, rule=rule)
+    training = {"label": text, "converged": verdict.converged, "steps": verdict.last_step,
+                "epochs": epochs, "wall_s": wall, "budget": args.budget, "every": args.every,
+                "rule": rule.describe(), "verdict": verdict.fields()}
+    (run / "convergence.json").write_text(json.dumps(training, indent=1) + "\n")
+    chosen = read_points(run / "convergence.csv")[verdict.step]
+    (run / "selected.json").write_text(json.dumps({
+        "snapshot": str(run / "snapshots" / f"step_{verdict.step:06d}"), "step": verdict.step,
+        "rule": "rollouts" if rule.select == "success" else "val_loss",
+        "validation_score": 100.0 * (chosen.success or 0.0), "score": "success",
+        "val_loss": "" if chosen.val_loss is None else f"{chosen.val_loss:.5f}",
+        "training": training}, indent=1) + "\n")
+
+
+if __name__ == "__main__":
+    sys.exit(main())
