@@ -105,19 +105,27 @@ def main() -> int:
     parser.add_argument("--judge-only", action="store_true",
                         help="train nothing: score and judge the snapshots already made")
     args = parser.parse_args()
-    if args.every < 1 or args.budget < args.every:
-        raise SystemExit("error: --every must be >= 1 and --budget at least --every")
+    if args.every < 1 or args.budget < args.every or args.budget % args.every:
+        raise SystemExit("error: --budget must be a whole multiple of --every (>= 1)")
     rule = RULES[args.policy]
     run = Path(args.out)
     env_kwargs = parse_key_values(args.env_kwargs, "--env-kwargs")
     overrides = parse_key_values(args.config_kwargs, "--config-kwargs")
     points_path = run / "convergence.csv"
     points = read_points(points_path)
+    if (run / "config.json").is_file():
+        # a cosine schedule of another length would jump the learning rate back up
+        planned = json.loads((run / "config.json").read_text()).get("schedule_steps")
+        if planned is not None and planned != args.budget:
+            raise SystemExit(f"error: {run} is trained on a schedule of {planned} steps; "
+                             f"--budget {args.budget} would change it (start a new run)")
     demos = env_id = instruction = None
     verdict = None
     for target in range(args.every, args.budget + 1, args.every):
         snapshot = run / "snapshots" / f"step_{target:06d}"
-        if not (snapshot / "config.json").is_file():
+        # a step already scored needs neither its snapshot nor training (a fresh clone
+        # may hold only the selected snapshot and the figures)
+        if target not in points and not (snapshot / "config.json").is_file():
             if args.judge_only:
                 break
             from reactvla_bench.cli import TRAINERS
@@ -128,11 +136,19 @@ def main() -> int:
             train(args.data, str(run), config_name=args.config, steps=args.budget,
                   resume=True, seed=args.seed, checkpoint_every=args.every,
                   val_data=args.val_data, snapshots=True, stop_at=target, **overrides)
+            if not (snapshot / "config.json").is_file():
+                raise SystemExit(f"error: training did not make {snapshot} (is the run's "
+                                 "training state past it? score its snapshots with "
+                                 "--judge-only)")
         if target not in points:
             report = evaluate(RunConfig(
                 policy=args.policy, env_id=args.env, out=str(run / "convergence_rollouts.csv"),
                 checkpoint=str(snapshot), episodes=args.val_episodes, seed=args.val_seed,
                 env_kwargs=env_kwargs))
+            if report.interrupted or report.missing:
+                print(f"error: the rollouts of {snapshot} did not finish; run again to "
+                      "resume them", file=sys.stderr)
+                return 130
             if report.errors:
                 print(f"error: an episode of {snapshot} failed; see "
                       f"{run / 'convergence_rollouts.csv'}", file=sys.stderr)
@@ -140,6 +156,9 @@ def main() -> int:
             success = float(np.mean([int(row["success"]) for row in report.rows]))
             log = {int(row["step"]): row for row in read_log(run)}
             loss = log.get(target, {}).get("val_loss") or None
+            if loss is None:
+                raise SystemExit(f"error: {run / 'training' / 'log.csv'} has no validation "
+                                 f"loss at step {target}")
             ddim = ddpm = None
             if rule.sampler_factor is not None:
                 if demos is None:
@@ -159,13 +178,15 @@ def main() -> int:
             points[target] = Point(target, success, None if loss is None else float(loss),
                                    ddim, ddpm)
             append_point(points_path, points[target])
-        verdict = judge(rule, points.values(), args.budget)
-        write_verdict(run, rule, verdict, args)
+        verdict = judge(rule, [p for step, p in points.items() if step <= target],
+                        args.budget)
+        final = verdict.converged or target == args.budget
+        write_verdict(run, rule, verdict, args, final)
         point = points[target]
         print(f"step {target}: success {point.success:.2f}, val loss {point.val_loss}, "
               f"DDIM/DDPM error {point.ddim_error}/{point.ddpm_error}: {verdict.reason}",
               flush=True)
-        if verdict.converged:
+        if final:
             break
     if verdict is None:
         raise SystemExit(f"error: {run} has no snapshot to judge")
@@ -173,9 +194,10 @@ def main() -> int:
     return 0
 
 
-def write_verdict(run: Path, rule, verdict, args) -> None:
-    meta = json.loads((run / "snapshots" / f"step_{verdict.last_step:06d}" /
-                       "config.json").read_text())
+def write_verdict(run: Path, rule, verdict, args, final: bool) -> None:
+    """The verdict and its label (``convergence.json``, after every snapshot); once the run
+    is done (converged, or its budget spent), ``selected.json``."""
+    meta = json.loads((run / "config.json").read_text())  # the run's latest checkpoint
     samples, batch = meta.get("train_samples"), meta.get("batch_size")
     epochs = verdict.last_step * batch / samples if samples and batch else None
     log = {int(row["step"]): row for row in read_log(run)}
@@ -185,6 +207,8 @@ def write_verdict(run: Path, rule, verdict, args) -> None:
                 "epochs": epochs, "wall_s": wall, "budget": args.budget, "every": args.every,
                 "rule": rule.describe(), "verdict": verdict.fields()}
     (run / "convergence.json").write_text(json.dumps(training, indent=1) + "\n")
+    if not final:
+        return  # a run in progress has no selection yet
     chosen = read_points(run / "convergence.csv")[verdict.step]
     (run / "selected.json").write_text(json.dumps({
         "snapshot": str(run / "snapshots" / f"step_{verdict.step:06d}"), "step": verdict.step,

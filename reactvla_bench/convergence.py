@@ -12,9 +12,10 @@ stops when its method's rule says it stopped improving, and a run that reaches i
 first is labelled *not converged*. The rules are ours; their figures are stated here and in
 every label:
 
-- a snapshot **improves** a score when it beats the run's best so far by the rule's gain:
-  validation success by at least ``success_gain`` (0.05: one episode of 20), validation
-  loss by at least ``loss_gain`` of the best (relative);
+- a snapshot **improves** a score when it beats the score's value at its last improvement
+  by the rule's gain (so that slow progress adds up): validation success by at least
+  ``success_gain`` (0.05: one episode of 20), validation loss by at least ``loss_gain`` of
+  that value (relative);
 - the run **stalls** when none of the last ``window`` snapshots improved any watched score;
 - Diffusion Policy also needs its samplers to agree: at the selected snapshot the offline
   action error of 10 DDIM steps within ``sampler_factor`` of 100 DDPM steps' (a converged
@@ -123,7 +124,7 @@ def select(points: Sequence[Point], rule: StoppingRule) -> Point:
         raise ValueError(f"no snapshot has a {rule.select.replace('_', ' ')}")
     if rule.select == "success":
         return max(scored, key=lambda p: (p.success, p.step))
-    return min(scored, key=lambda p: (p.val_loss, -p.step))
+    return min(scored, key=lambda p: (p.val_loss, p.step))  # the earlier, as learning_curves
 
 
 def judge(rule: StoppingRule, points: Iterable[Point], budget: int) -> Verdict:
@@ -136,7 +137,8 @@ def judge(rule: StoppingRule, points: Iterable[Point], budget: int) -> Verdict:
     last = points[-1].step
     steps = [p.step for p in points]
     gains = {score: last_gain(score, points, rule) for score in rule.watch}
-    # snapshots after each score's last gain (all of them where it was never measured)
+    # snapshots after each score's last gain; none where it was never measured (the rule
+    # cannot say that a score it has not seen stalled)
     quiet = {score: len(steps) - (steps.index(at) + 1) if at is not None else 0
              for score, at in gains.items()}
     stalled = all(count >= rule.window for count in quiet.values())

@@ -186,6 +186,13 @@ def train(recipe: Recipe, data: list[str], out: str, config_name: str = "small",
     aside = [0.0]  # seconds spent validating and saving, not training
 
     def save(step: int) -> None:
+        # the validation loss first, then the files, then the log line: a run stopped
+        # between two of them resumes from the state before (the step is trained and logged
+        # again), never from a state whose log line is missing
+        started = time.perf_counter()
+        val = validation_loss(ema, validation, device, batch_size) if validation else None
+        elapsed = started - began - aside[0]  # training alone: no validation, no saving
+        aside[0] += time.perf_counter() - started
         saving = time.perf_counter()
         # the samples an epoch passes over (training windows), for the epochs of a label
         meta = {"train_steps": step, "batch_size": batch_size,
@@ -199,17 +206,14 @@ def train(recipe: Recipe, data: list[str], out: str, config_name: str = "small",
                             config, meta)
         training_dir.mkdir(parents=True, exist_ok=True)
         save_weights(model, training_dir / "model.safetensors")
-        save_optimizer(training_dir, optimizer, {"step": step, "seed": seed})
-        aside[0] += time.perf_counter() - saving
-        started = time.perf_counter()
-        val = validation_loss(ema, validation, device, batch_size) if validation else None
-        elapsed = started - began - aside[0]  # training alone: no validation, no saving
-        aside[0] += time.perf_counter() - started
         _append_log(training_dir / "log.csv", {
             "step": step, "wall_s": f"{wall_before + elapsed:.1f}",
             "lr": f"{scheduler.get_last_lr()[0]:.3e}",
             "train_loss": f"{sum(recent) / len(recent):.5f}" if recent else "",
             "val_loss": "" if val is None else f"{val:.5f}"})
+        # last: the step a resume starts from
+        save_optimizer(training_dir, optimizer, {"step": step, "seed": seed})
+        aside[0] += time.perf_counter() - saving
         recent.clear()
 
     bar = tqdm(range(start_step, end), initial=start_step, total=steps, disable=not progress,
