@@ -9,15 +9,18 @@
 # closed-loop scripted expert beside them at the same cells.
 #   - demos: 100 closed-loop expert episodes per task (seeds 0..99), 10 for validation
 #     (500..509);
-#   - training: STEPS optimiser steps (default 8000, as reproduction_lowdim.sh: NOT a
-#     converged budget, see issue 32), a snapshot every 1000, training seed 0; the snapshot
+#   - training: ReactVLA STEPS optimiser steps (default 8000, as reproduction_lowdim.sh: NOT
+#     a converged budget, see issue 32), a snapshot every 1000, training seed 0; the snapshot
 #     with the best validation rollouts (seeds 500..519) is selected
-#     (benchmarks/learning_curves.py);
+#     (benchmarks/learning_curves.py). Diffusion Policy, which at 8000 steps fails every
+#     validation rollout, trains until its stopping rule says it converged
+#     (benchmarks/train_until_converged.py: a snapshot every 2000 steps on a cosine schedule
+#     of DP_BUDGET = 60000, each scored by 20 validation rollouts, the validation loss and
+#     the offline error of DDIM-10 against DDPM-100 on 3 validation demos), into
+#     ck/dynamic/<task>/diffusion-state-s0-long;
 #   - gate: sync success on 3000..3099 first; below 20 % the executors are not swept and
 #     leaderboards/dynamic_learned_<task>_gate.md says so (a DP sweep costs hours of CPU);
-#   - POLICIES (default "reactvla diffusion") picks which learned policies train and sweep:
-#     Diffusion Policy's 8000 steps do not converge (issue 32), so its part can wait for a
-#     converged run;
+#   - POLICIES (default "reactvla diffusion") picks which learned policies train and sweep;
 # Everything resumes: trainings from their checkpoints, runs from their rows. Run from the
 # repository root; TASKS="PickJump" ... & TASKS="PegMoving" ... with OMP_NUM_THREADS=1 uses
 # two cores. Checkpoints go to ck/dynamic/<task>/. The tasks: Pick-Jump (the box jumps before
@@ -27,6 +30,7 @@
 set -euo pipefail
 source "$(dirname "$0")/common.sh"  # selected
 steps=${STEPS:-8000}
+dp_budget=${DP_BUDGET:-60000}
 episodes=${EPISODES:-100}
 state=(--env-kwargs obs_mode=state)
 mkdir -p demos/dynamic leaderboards/curves
@@ -37,11 +41,21 @@ for task in ${TASKS:-PickJump Catch PegMoving}; do
     --image-size 96 --out "demos/dynamic/$task.hdf5"
   [ -f "demos/dynamic/$task-val.hdf5" ] || reactvla-bench collect --env "$env" --episodes 10 \
     --seed 500 --image-size 96 --out "demos/dynamic/$task-val.hdf5"
+  # the training run of a policy on this task
+  run_of() { if [ "$1" = diffusion ]; then echo "ck/dynamic/$task/diffusion-state-s0-long"
+             else echo "ck/dynamic/$task/$1-state-s0"; fi; }
   for policy in ${POLICIES:-reactvla diffusion}; do
-    dir=ck/dynamic/$task/$policy-state-s0
+    dir=$(run_of "$policy")
     # a run whose snapshot is selected is done: its selected snapshot, selected.json and
     # training log are committed (git add -f), so a fresh clone sweeps without retraining
     [ -f "$dir/selected.json" ] && [ -d "$(selected "$dir")" ] && continue
+    if [ "$policy" = diffusion ]; then
+      python benchmarks/train_until_converged.py --policy diffusion \
+        --data "demos/dynamic/$task.hdf5" --val-data "demos/dynamic/$task-val.hdf5" \
+        --out "$dir" --config state --env "$env" "${state[@]}" --val-seed 500 \
+        --val-episodes 20 --every 2000 --budget "$dp_budget" --offline-demos 3
+      continue
+    fi
     reactvla-bench train --policy "$policy" --data "demos/dynamic/$task.hdf5" \
       --val-data "demos/dynamic/$task-val.hdf5" --out "$dir" --config state \
       --steps "$steps" --checkpoint-every 1000 --snapshots --seed 0 --resume
@@ -86,7 +100,7 @@ PY
     fi
   }
   for policy in ${POLICIES:-reactvla diffusion}; do
-    checkpoint=$(selected "ck/dynamic/$task/$policy-state-s0")
+    checkpoint=$(selected "$(run_of "$policy")")
     if [ "$policy" = reactvla ]; then
       for k in 2 5; do
         learned_sweep reactvla "$checkpoint" 16 n_action_steps=16 inference_steps=$k
@@ -101,6 +115,6 @@ PY
     --out "${out%.csv}.md"
   reactvla-bench leaderboard "$out" --table reactivity-cells --out "${out%.csv}_cells.md"
   runs=()
-  for policy in ${POLICIES:-reactvla diffusion}; do runs+=("ck/dynamic/$task/$policy-state-s0"); done
+  for policy in ${POLICIES:-reactvla diffusion}; do runs+=("$(run_of "$policy")"); done
   for table in "${out%.csv}.md" "${out%.csv}_cells.md"; do training_note "${runs[@]}" >> "$table"; done
 done
