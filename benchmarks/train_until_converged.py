@@ -107,6 +107,9 @@ def main() -> int:
     args = parser.parse_args()
     if args.every < 1 or args.budget < args.every or args.budget % args.every:
         raise SystemExit("error: --budget must be a whole multiple of --every (>= 1)")
+    for path in [*args.data, *args.val_data]:
+        if not Path(path).is_file():
+            raise SystemExit(f"error: demonstration file {path!r} does not exist")
     rule = RULES[args.policy]
     run = Path(args.out)
     env_kwargs = parse_key_values(args.env_kwargs, "--env-kwargs")
