@@ -267,6 +267,11 @@ MUTATIONS += [
     Mutation("harness", "array-valued reward terms end the episode", "reactvla_bench/harness.py",
              "if not isinstance(value, _NUMBERS) or not value > 0:",
              "if not value or not isinstance(value, _NUMBERS):"),
+    Mutation("diffusion", "the window product in kernel-major order, not the kernel's layout",
+             D + "unet.py", "rows = windows.permute(0, 2, 1, 3)", "rows = windows.permute(0, 2, 3, 1)"),
+    Mutation("diffusion", "the window product pads one side only", D + "unet.py",
+             "windows = F.pad(x, (pad, pad)).unfold(2, kernel, 1)",
+             "windows = F.pad(x, (2 * pad, 0)).unfold(2, kernel, 1)"),
     # --- the normaliser's rule for constant dimensions (Diffusion Policy's)
     Mutation("normalizer", "constant-dimension threshold 1e-6, not the reference's 1e-4",
              N, "RANGE_EPS = 1e-4", "RANGE_EPS = 1e-6"),

@@ -169,3 +169,25 @@ def test_paper_configuration_counts():
                                   ).parameter_counts()
     assert counts["total"] == counts["vision_encoder"] + counts["action_head"]
     assert counts["action_head"] > 200_000_000  # the 512/1024/2048 U-Net
+
+
+@pytest.mark.parametrize("channels,length,kernel,batch,stride", [
+    (256, 4, 5, 1, 1), (128, 8, 5, 3, 1), (130, 7, 3, 2, 1),  # the matrix product
+    (64, 16, 5, 2, 1), (256, 9, 3, 2, 2)])  # nn.Conv1d's own: few channels, a stride
+def test_the_window_convolution_is_conv1d(channels, length, kernel, batch, stride):
+    """WindowConv1d (unet.py) computes nn.Conv1d's output and gradients, with its
+    parameters and state dict."""
+    from reactvla_bench.policies.diffusion.unet import WindowConv1d
+
+    torch.manual_seed(0)
+    window = WindowConv1d(channels, 24, kernel, stride=stride, padding=kernel // 2)
+    conv = torch.nn.Conv1d(channels, 24, kernel, stride=stride, padding=kernel // 2)
+    conv.load_state_dict(window.state_dict())
+    x = torch.randn(batch, channels, length, requires_grad=True)
+    ours, theirs = window(x), conv(x)
+    assert ours.shape == theirs.shape
+    assert torch.allclose(ours, theirs, atol=1e-5)
+    grads = torch.autograd.grad(ours.square().sum(), [x, window.weight, window.bias])
+    expected = torch.autograd.grad(theirs.square().sum(), [x, conv.weight, conv.bias])
+    for got, want in zip(grads, expected, strict=True):
+        assert torch.allclose(got, want, atol=1e-4)

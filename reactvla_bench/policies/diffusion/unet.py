@@ -7,7 +7,15 @@ from __future__ import annotations
 import math
 
 import torch
+import torch.nn.functional as F
 from torch import nn
+
+# Where WindowConv1d takes one matrix product instead of PyTorch's convolution: inputs of
+# at least this many values per output position (in_channels x kernel). On the CPU, for the
+# U-Net's short sequences (16, 8, 4 steps), PyTorch's conv1d runs its slow im2col path: the
+# product is about 4x faster at 256 channels and 4 steps, 2x at 128 and 8, and slower at 64
+# (benchmarks/diffusion_conv_speed.py; the same sums, reassociated).
+WINDOW_MIN_INPUTS = 640
 
 
 class StepEmbedding(nn.Module):
@@ -27,11 +35,33 @@ class StepEmbedding(nn.Module):
         return self.mlp(torch.cat([angles.sin(), angles.cos()], -1))
 
 
+class WindowConv1d(nn.Conv1d):
+    """``nn.Conv1d`` (stride 1, zero padding; the same parameters and state dict) computed
+    on the CPU, where it has many input channels, as one matrix product of the unfolded
+    windows with the flattened kernel (``WINDOW_MIN_INPUTS``)."""
+
+    def forward(self, x: torch.Tensor) -> torch.Tensor:
+        kernel, = self.kernel_size
+        if x.device.type != "cpu" or self.in_channels * kernel < WINDOW_MIN_INPUTS or \
+                self.stride != (1,) or self.dilation != (1,) or self.groups != 1 or \
+                self.padding_mode != "zeros" or x.dim() != 3:
+            return super().forward(x)
+        pad, = self.padding
+        batch, _, length = x.shape
+        # (B, C, L', k) windows -> (B L', C k), C major as the kernel's (out, C, k) layout
+        windows = F.pad(x, (pad, pad)).unfold(2, kernel, 1)
+        steps = windows.shape[2]
+        rows = windows.permute(0, 2, 1, 3).reshape(batch * steps, -1)
+        weight = self.weight.reshape(self.out_channels, -1).t()
+        out = rows @ weight if self.bias is None else torch.addmm(self.bias, rows, weight)
+        return out.view(batch, steps, self.out_channels).transpose(1, 2)
+
+
 class ConvBlock(nn.Sequential):
     """Conv1d -> GroupNorm -> Mish (reference: ``Conv1dBlock``)."""
 
     def __init__(self, inputs: int, outputs: int, kernel: int, groups: int):
-        super().__init__(nn.Conv1d(inputs, outputs, kernel, padding=kernel // 2),
+        super().__init__(WindowConv1d(inputs, outputs, kernel, padding=kernel // 2),
                          nn.GroupNorm(groups, outputs), nn.Mish())
 
 
