@@ -131,6 +131,11 @@ def main() -> int:
         if target not in points and not (snapshot / "config.json").is_file():
             if args.judge_only:
                 break
+            if points and not (run / "training" / "training_state.json").is_file():
+                # the figures of a run whose training state is gone (a clone that has only
+                # the committed figures): training again from step 0 would mix two runs
+                raise SystemExit(f"error: {run} has scored snapshots but no training state "
+                                 f"to go on from ({run / 'training'}); train a new run")
             from reactvla_bench.cli import TRAINERS
             import importlib
 

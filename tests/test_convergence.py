@@ -102,6 +102,7 @@ def test_train_until_converged_trains_scores_judges_and_resumes(tmp_path):
     verdict and label written; run again, it trains and plays nothing more."""
     pytest.importorskip("torch")
     import json
+    import shutil
     import subprocess
     import sys
     from pathlib import Path
@@ -141,6 +142,14 @@ def test_train_until_converged_trains_scores_judges_and_resumes(tmp_path):
     assert (run / "training" / "log.csv").read_text() == log  # nothing trained
     assert (run / "convergence_rollouts.csv").read_text() == rollouts  # nothing played
     assert (run / "convergence.csv").read_text().splitlines() == rows
+    # a clone with the figures of steps 2 but neither the snapshot of 4 nor the training
+    # state: it refuses to train a second run into the first one's curve
+    (run / "convergence.csv").write_text("\n".join(rows[:2]) + "\n")
+    shutil.rmtree(run / "snapshots" / "step_000004")
+    (run / "training" / "training_state.json").unlink()
+    orphan = subprocess.run(command, capture_output=True, text=True, timeout=900)
+    assert orphan.returncode == 1 and "no training state" in orphan.stderr
+    assert "Traceback" not in orphan.stderr
 
 
 def test_stop_at_keeps_the_budgets_schedule_and_resumes_from_there(tmp_path):
