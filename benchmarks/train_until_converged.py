@@ -29,13 +29,15 @@ from __future__ import annotations
 
 import argparse
 import csv
+import importlib
 import json
 import sys
 from pathlib import Path
 
 import numpy as np
+from offline_action_error import chunk_errors, read_demos
 
-from reactvla_bench.cli import parse_key_values
+from reactvla_bench.cli import TRAINERS, parse_key_values
 from reactvla_bench.config import RunConfig
 from reactvla_bench.convergence import RULES, Point, judge, label
 from reactvla_bench.evaluate import evaluate
@@ -68,9 +70,6 @@ def offline_error(policy: str, snapshot: Path, demos: list[dict], env_id: str,
                   instruction: str, **kwargs) -> float:
     """The mean absolute joint error of the executed actions along the demos' states
     (``offline_action_error.chunk_errors``; the grippers, indices 7 and 15, left out)."""
-    sys.path.insert(0, str(Path(__file__).parent))
-    from offline_action_error import chunk_errors
-
     import torch
 
     from reactvla_bench.registry import make_policy
@@ -136,9 +135,6 @@ def main() -> int:
                 # the committed figures): training again from step 0 would mix two runs
                 raise SystemExit(f"error: {run} has scored snapshots but no training state "
                                  f"to go on from ({run / 'training'}); train a new run")
-            from reactvla_bench.cli import TRAINERS
-            import importlib
-
             module, _, function = TRAINERS[args.policy].partition(":")
             train = getattr(importlib.import_module(module), function)
             train(args.data, str(run), config_name=args.config, steps=args.budget,
@@ -170,9 +166,6 @@ def main() -> int:
             ddim = ddpm = None
             if rule.sampler_factor is not None:
                 if demos is None:
-                    sys.path.insert(0, str(Path(__file__).parent))
-                    from offline_action_error import read_demos
-
                     env_id, instruction, demos = read_demos(args.val_data[0])
                     demos = demos[: args.offline_demos]
                 # DDPM over every training timestep (the reference's sampler: 100 in the
