@@ -63,8 +63,8 @@ def main() -> None:
             window = unet.WindowConv1d(channels, channels // 2 if channels > 256 else channels,
                                        5, padding=2)
             x = torch.randn(1, channels, length)
-            old, new = alternate(lambda: torch.nn.Conv1d.forward(window, x),
-                                 lambda: window(x), args.rounds, 50)
+            old, new = alternate(lambda w=window, x=x: torch.nn.Conv1d.forward(w, x),
+                                 lambda w=window, x=x: w(x), args.rounds, 50)
             print(f"| conv {channels} channels x {length} steps, batch 1 | {1e3 * old:.3f} | "
                   f"{1e3 * new:.3f} | {new / old:.2f} |")
     config = preset("state", state_dim=16, action_dim=16, env_state_dim=7)

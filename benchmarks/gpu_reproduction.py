@@ -7,10 +7,15 @@ references do, evaluate them on the test seeds, and compare.
 
 The protocol is the low-dimensional reproduction's (leaderboards/commands/
 reproduction_lowdim.sh): demos of seeds 0.., validation demos and rollouts from seed 500,
-test episodes from seed 1000; selection by validation rollouts (ReactVLA, Diffusion Policy)
-or by the lowest validation loss (ACT). Everything goes under ``--out``: demos/, ck/,
-curves/, results.csv, and report.md (the leaderboard table and the compare output), the
-machine and torch version on its first line. The defaults fit the device's 15 minutes on
+test episodes from seed 1000. Each run trains until its method's stopping rule says it
+converged or ``--steps`` (the budget) ran out (``benchmarks/train_until_converged.py``,
+``reactvla_bench/convergence.py``: validation rollouts every ``--every`` steps, the validation
+loss, and for Diffusion Policy its samplers' offline errors), and its selected snapshot is
+the rule's (by validation rollouts for ReactVLA and Diffusion Policy, by the lowest
+validation loss for ACT). Everything goes under ``--out``: demos/, ck/ (each run's
+convergence.csv and convergence.json beside its snapshots), results.csv, and report.md (each
+run's training label, the leaderboard table and the compare output), the machine and torch
+version on its first line. The defaults fit the device's 15 minutes on
 one H100 with 16 cores: one training seed, 4000 steps each at batch 64, 10 validation and
 50 test episodes with 8 workers. ``--tiny`` runs every stage at a toy size on the CPU
 (its numbers mean nothing; the test suite runs it to keep the script working).
@@ -27,7 +32,6 @@ import sys
 from pathlib import Path
 
 HERE = Path(__file__).resolve().parent
-RULES = {"reactvla": "rollouts", "diffusion": "rollouts", "act": "val_loss"}
 
 
 def sh(*args: str, log) -> None:
@@ -68,6 +72,7 @@ def main() -> int:
     cli = [sys.executable, "-m", "reactvla_bench"]
     image = "32" if args.tiny else "96"
     results = str(out / "results.csv")
+    labels: list[str] = []  # each run's training label (convergence.label)
     with (out / "log.txt").open("a") as log:
         for task in args.tasks:
             env = f"RoboIMI-{task}-v1"
@@ -82,25 +87,21 @@ def main() -> int:
                       "--out", results]
             sh(*cli, "run", "--policy", "hold", *common, log=log)
             for policy in args.policies:
-                runs = []
                 for seed in args.seeds:
                     run = out / "ck" / task / f"{policy}-{args.config}-s{seed}"
-                    runs += ["--run", str(run)]
-                    sh(*cli, "train", "--policy", policy, "--data", str(demos), "--val-data",
-                       str(val), "--out", str(run), "--config", args.config, "--steps",
-                       str(args.steps), "--checkpoint-every", str(args.every), "--snapshots",
-                       "--seed", str(seed), "--batch-size", str(args.batch_size),
-                       "--device", args.device, "--resume", log=log)
-                sh(sys.executable, str(HERE / "learning_curves.py"), "--env", env, *runs,
-                   "--val-seed", "500", "--val-episodes", str(args.val_episodes), "--rule",
-                   RULES[policy], "--max-steps", str(args.max_steps), "--workers",
-                   str(args.workers), "--out", str(out / "curves" / f"{task}_{policy}.csv"),
-                   log=log)
-                for seed in args.seeds:
-                    run = out / "ck" / task / f"{policy}-{args.config}-s{seed}"
-                    chosen = json.loads((run / "selected.json").read_text())["snapshot"]
-                    sh(*cli, "run", "--policy", policy, "--checkpoint", chosen, "--device",
-                       args.device, *common, log=log)
+                    sh(sys.executable, str(HERE / "train_until_converged.py"), "--policy",
+                       policy, "--data", str(demos), "--val-data", str(val), "--out", str(run),
+                       "--config", args.config, "--seed", str(seed), "--env", env,
+                       "--val-seed", "500", "--val-episodes", str(args.val_episodes),
+                       "--every", str(args.every), "--budget", str(args.steps),
+                       "--offline-demos", str(min(args.val_demos, 3)), "--device",
+                       args.device, "--batch-size", str(args.batch_size), "--workers",
+                       str(args.workers), "--max-steps", str(args.max_steps), log=log)
+                    selected = json.loads((run / "selected.json").read_text())
+                    labels.append(f"- {task}, {policy}, seed {seed}: "
+                                  f"{selected['training']['label']}")
+                    sh(*cli, "run", "--policy", policy, "--checkpoint", selected["snapshot"],
+                       "--device", args.device, *common, log=log)
         report = out / "report.md"
         import torch  # here: --help works without it
 
@@ -112,7 +113,8 @@ def main() -> int:
         report.write_text(header)
         sh(*cli, "leaderboard", results, "--table", "runs", "--out", str(out / "table.md"),
            log=log)
-        text = header + (out / "table.md").read_text()
+        text = header + "Training (each run's stopping rule and where it stopped):\n\n" + \
+            "\n".join(labels) + "\n\n" + (out / "table.md").read_text()
         for other in [p for p in args.policies if p != "reactvla"]:
             if "reactvla" not in args.policies:
                 break

@@ -268,7 +268,8 @@ MUTATIONS += [
              "if not isinstance(value, _NUMBERS) or not value > 0:",
              "if not value or not isinstance(value, _NUMBERS):"),
     Mutation("diffusion", "the window product in kernel-major order, not the kernel's layout",
-             D + "unet.py", "rows = windows.permute(0, 2, 1, 3)", "rows = windows.permute(0, 2, 3, 1)"),
+             D + "unet.py", "rows = windows.permute(0, 2, 1, 3)",
+             "rows = windows.permute(0, 2, 3, 1)"),
     Mutation("diffusion", "the window product pads one side only", D + "unet.py",
              "windows = F.pad(x, (pad, pad)).unfold(2, kernel, 1)",
              "windows = F.pad(x, (2 * pad, 0)).unfold(2, kernel, 1)"),
@@ -298,6 +299,23 @@ MUTATIONS += [
              "if not converged and last >= budget:", "if False:"),
     Mutation("convergence", "the bar stays at the first measurement", C,
              "            bar, at = value, point.step\n", "            at = point.step\n"),
+    # --- Diffusion Policy's gripper ablations (issue 32)
+    Mutation("gripper", "the margin only above the range", N,
+             "        low[index] -= margin * width\n", "\n"),
+    Mutation("gripper", "the margin on every index, whatever is named", N,
+             "index = list(dims) if dims else slice(None)", "index = slice(None)"),
+    Mutation("gripper", "the training loop fits no margin", "reactvla_bench/policies/"
+             "common/training.py", 'getattr(model, "normalizer_margins", dict)()', "{}"),
+    Mutation("gripper", "dropped readings seen at inference", D + "modeling_diffusion.py",
+             "        if config.state_drop:\n            state[", "        if config.state_drop "
+             "and self.training:\n            state["),
+    Mutation("gripper", "reading noise at inference too", D + "modeling_diffusion.py",
+             "noisy = self.training and config.state_noise > 0", "noisy = config.state_noise > 0"),
+    Mutation("gripper", "reading noise on every index", D + "modeling_diffusion.py",
+             "dims = list(config.state_noise_dims)", "dims = slice(None)"),
+    Mutation("gripper", "reading noise of variance state_noise, not its sd",
+             D + "modeling_diffusion.py", "state[..., dims] += config.state_noise * torch",
+             "state[..., dims] += config.state_noise ** 0.5 * torch"),
 ]
 
 
@@ -330,6 +348,7 @@ TESTS = {
                 "test_reaction_steps_on_a_hand_made_command_sequence"],
     "normalizer": ["tests/test_normalize.py"],
     "convergence": ["tests/test_convergence.py"],
+    "gripper": ["tests/test_gripper_ablations.py"],
 }
 
 

@@ -101,11 +101,20 @@ def main() -> int:
     parser.add_argument("--budget", type=int, required=True, help="the schedule's steps")
     parser.add_argument("--offline-demos", type=int, default=5,
                         help="Diffusion Policy: validation demos of the samplers' errors")
+    parser.add_argument("--device", default="cpu", help="of training, rollouts and errors")
+    parser.add_argument("--batch-size", type=int, default=None,
+                        help="of training (default: the configuration's)")
+    parser.add_argument("--workers", type=int, default=1, help="of the rollouts")
+    parser.add_argument("--max-steps", type=int, default=None,
+                        help="of each rollout (default: the env's step limit)")
     parser.add_argument("--judge-only", action="store_true",
                         help="train nothing: score and judge the snapshots already made")
     args = parser.parse_args()
     if args.every < 1 or args.budget < args.every or args.budget % args.every:
         raise SystemExit("error: --budget must be a whole multiple of --every (>= 1)")
+    if args.workers < 1 or (args.batch_size is not None and args.batch_size < 1) or (
+            args.max_steps is not None and args.max_steps < 1):
+        raise SystemExit("error: --workers, --batch-size and --max-steps must be >= 1")
     for path in [*args.data, *args.val_data]:
         if not Path(path).is_file():
             raise SystemExit(f"error: demonstration file {path!r} does not exist")
@@ -138,6 +147,7 @@ def main() -> int:
             module, _, function = TRAINERS[args.policy].partition(":")
             train = getattr(importlib.import_module(module), function)
             train(args.data, str(run), config_name=args.config, steps=args.budget,
+                  batch_size=args.batch_size, device=args.device,
                   resume=True, seed=args.seed, checkpoint_every=args.every,
                   val_data=args.val_data, snapshots=True, stop_at=target, **overrides)
             if not (snapshot / "config.json").is_file():
@@ -148,7 +158,8 @@ def main() -> int:
             report = evaluate(RunConfig(
                 policy=args.policy, env_id=args.env, out=str(run / "convergence_rollouts.csv"),
                 checkpoint=str(snapshot), episodes=args.val_episodes, seed=args.val_seed,
-                env_kwargs=env_kwargs))
+                env_kwargs=env_kwargs, workers=args.workers, device=args.device,
+                max_steps=args.max_steps))
             if report.interrupted or report.missing:
                 print(f"error: the rollouts of {snapshot} did not finish; run again to "
                       "resume them", file=sys.stderr)
@@ -173,9 +184,11 @@ def main() -> int:
                 timesteps = json.loads((snapshot / "config.json").read_text())["config"][
                     "train_timesteps"]
                 ddim = offline_error(args.policy, snapshot, demos, env_id, instruction,
-                                     sampler="ddim", inference_steps=min(10, timesteps))
+                                     sampler="ddim", inference_steps=min(10, timesteps),
+                                     device=args.device)
                 ddpm = offline_error(args.policy, snapshot, demos, env_id, instruction,
-                                     sampler="ddpm", inference_steps=timesteps)
+                                     sampler="ddpm", inference_steps=timesteps,
+                                     device=args.device)
             points[target] = Point(target, success, None if loss is None else float(loss),
                                    ddim, ddpm)
             append_point(points_path, points[target])

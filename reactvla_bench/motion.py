@@ -107,10 +107,11 @@ def run_metrics(commands: Sequence[Any] | np.ndarray,
                 runs: tuple[Sequence[int], Sequence[int], Sequence[float]], period_s: float,
                 joints: Sequence[int] | None = None) -> dict[str, Any]:
     """The metrics above from runs of steps, ``runs = (counts, sources, ages)``: run ``i``
-    is ``counts[i]`` >= 1 consecutive steps whose commands came from the chunk of origin ``sources[i]`` (-1: the robot
-    held; -2: the executor does not say, one that sends without ``Executor.emit``: the
-    metrics of chunks are then None), the first at age ``ages[i]``, each next one step
-    older (a run of one step may have any age: a merged action's weighted one).
+    is ``counts[i]`` >= 1 consecutive steps whose commands came from the chunk of origin
+    ``sources[i]`` (-1: the robot held; -2: the executor does not say, one that sends
+    without ``Executor.emit``: the metrics of chunks are then None), the first at age
+    ``ages[i]``, each next one step older (a run of one step may have any age: a merged
+    action's weighted one).
     ``commands``: one per step.
 
     The harness computes them after every episode, inside the overhead it is held to

@@ -1,6 +1,6 @@
 """The prepared device script (benchmarks/gpu_reproduction.py) end to end at its toy size on
-the CPU: demos, training with validation and snapshots, selection, test episodes, the table
-and the comparisons."""
+the CPU: demos, training under each method's stopping rule with validation and snapshots,
+selection, test episodes, the training labels, the table and the comparisons."""
 
 from __future__ import annotations
 
@@ -30,6 +30,11 @@ def test_the_device_script_runs_end_to_end_at_a_tiny_budget(tmp_path):
                                "selected.json").read_text())
         assert selected["rule"] == ("val_loss" if policy == "act" else "rollouts")
         assert Path(selected["snapshot"]).is_dir()
+        # trained under its stopping rule: the label is the report's, beside the run
+        training = selected["training"]
+        assert training["budget"] == 2 and training["every"] == 1
+        assert f"- Transfer, {policy}, seed 0: {training['label']}" in report
+        assert (out / "ck" / "Transfer" / f"{policy}-tiny-s0" / "convergence.csv").is_file()
         assert f"{policy}-tiny-s0@step_" in report  # the selected snapshot, evaluated
     assert report.count("against") == 2  # reactvla against act, against diffusion
     assert "McNemar" in report

@@ -52,6 +52,19 @@ class Normalizer(nn.Module):
         getattr(self, f"{key}_min").copy_(low)
         getattr(self, f"{key}_max").copy_(high)
 
+    def widen(self, key: str, margin: float, dims: tuple[int, ...] = ()) -> None:
+        """Min-max only: the range of ``key``'s indices ``dims`` (none: every one) grown by
+        ``margin`` times its width below and above, so that the fitted extremes map to
+        +-1 / (1 + 2 margin) rather than onto the boundary (a constant dimension, width 0,
+        is left as it is)."""
+        if self.mode != "min_max":
+            raise ValueError("a margin applies to min-max normalisation only")
+        low, high = getattr(self, f"{key}_min"), getattr(self, f"{key}_max")
+        index = list(dims) if dims else slice(None)
+        width = high[index] - low[index]
+        low[index] -= margin * width
+        high[index] += margin * width
+
     def set_stats(self, key: str, low: torch.Tensor, high: torch.Tensor) -> None:
         getattr(self, f"{key}_min").copy_(low)
         getattr(self, f"{key}_max").copy_(high)
@@ -78,11 +91,17 @@ class Normalizer(nn.Module):
         return x * scale + centre
 
 
-def fit_normalizer(normalizer: Normalizer, dataset) -> None:
-    """Statistics from a ``DemoDataset``: state, actions, and env_state where loaded."""
+def fit_normalizer(normalizer: Normalizer, dataset,
+                   margins: dict[str, tuple[float, tuple[int, ...]]] | None = None) -> None:
+    """Statistics from a ``DemoDataset``: state, actions, and env_state where loaded; then
+    the ``margins`` of a model that widens its ranges (key: (margin, indices),
+    ``Normalizer.widen``)."""
     sources = {"state": dataset.states, "action": dataset.actions,
                "env_state": dataset.env_states}
     for key in normalizer.keys():
         if sources.get(key) is None:
             raise ValueError(f"the dataset has no {key!r} to normalise")
         normalizer.fit(key, sources[key])
+    for key, (margin, dims) in (margins or {}).items():
+        if margin:
+            normalizer.widen(key, margin, dims)

@@ -160,7 +160,8 @@ def train(recipe: Recipe, data: list[str], out: str, config_name: str = "small",
     batch_size = batch_size or config.batch_size
     torch.manual_seed(seed)
     model = recipe.build(config).to(device)
-    fit_normalizer(model.normalizer, dataset)
+    # a model that widens its ranges says so (Diffusion Policy's action_margin)
+    fit_normalizer(model.normalizer, dataset, getattr(model, "normalizer_margins", dict)())
     ema = copy.deepcopy(model).requires_grad_(False)
     trainable = [p for p in model.parameters() if p.requires_grad]
     optimizer = torch.optim.AdamW(trainable, lr=config.learning_rate, betas=config.betas,

@@ -5,6 +5,7 @@
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass, replace
 from typing import Any
 
@@ -15,7 +16,8 @@ SAMPLERS = ("ddpm", "ddim")
 
 @dataclass(frozen=True)
 class DiffusionConfig(TrainedPolicyConfig):
-    TUPLE_FIELDS = ("cameras", "instructions", "betas", "down_dims")
+    TUPLE_FIELDS = ("cameras", "instructions", "betas", "down_dims", "state_drop",
+                    "state_noise_dims", "action_margin_dims")
 
     # --- horizons (reference: n_obs_steps 2, horizon 16, n_action_steps 8; the executed
     # actions start at the newest observation, index n_obs_steps - 1 of the horizon)
@@ -50,6 +52,21 @@ class DiffusionConfig(TrainedPolicyConfig):
     prediction: str = "epsilon"
     sampler: str = "ddpm"
     inference_steps: int = 100
+    # --- the gripper ablations (ours, not the reference's; all off by default). RoboIMI's
+    # gripper readings are state indices 7 and 15 and its gripper commands action indices
+    # 7 and 15 (envs/roboimi/env.py), "open" the largest command, so on the boundary of
+    # min-max normalisation, where the sample clipping to [-1, 1] lets errors only close it.
+    # state_drop: state indices the model does not see (0 after normalisation, in training
+    # and at inference); state_noise: the standard deviation, in normalised units, of the
+    # Gaussian noise added to the state indices state_noise_dims in training only;
+    # action_margin: the fraction of each action range added below and above it before
+    # min-max normalisation (indices action_margin_dims; none named: every one), so that the
+    # data's extremes map to +-1 / (1 + 2 margin), inside the clipping
+    state_drop: tuple[int, ...] = ()
+    state_noise: float = 0.0
+    state_noise_dims: tuple[int, ...] = ()
+    action_margin: float = 0.0
+    action_margin_dims: tuple[int, ...] = ()
 
     LABEL = "Diffusion Policy"
 
@@ -71,11 +88,36 @@ class DiffusionConfig(TrainedPolicyConfig):
              "horizon must be divisible by 2^(levels - 1)"),
             (self.crop_size is None or self.crop_size <= self.image_size,
              "crop_size must not exceed image_size"),
+            *_index_checks("state_drop", self.state_drop, self.state_dim),
+            *_index_checks("state_noise_dims", self.state_noise_dims, self.state_dim),
+            *_index_checks("action_margin_dims", self.action_margin_dims, self.action_dim),
+            (_finite_at_least_0(self.state_noise),
+             f"state_noise must be a finite number >= 0, got {self.state_noise!r}"),
+            (self.state_noise == 0 or bool(self.state_noise_dims),
+             "state_noise needs the state indices it applies to (state_noise_dims)"),
+            (_finite_at_least_0(self.action_margin),
+             f"action_margin must be a finite number >= 0, got {self.action_margin!r}"),
         ]
 
     @property
     def uses_images(self) -> bool:
         return bool(self.cameras)
+
+
+def _finite_at_least_0(value: Any) -> bool:
+    return isinstance(value, int | float) and not isinstance(value, bool) and \
+        math.isfinite(value) and value >= 0
+
+
+def _index_checks(name: str, indices: Any, size: int) -> list[tuple[bool, str]]:
+    """Whole numbers >= 0, each once, below ``size`` once the data has set it (0 before)."""
+    whole = isinstance(indices, tuple) and all(
+        isinstance(i, int) and not isinstance(i, bool) and i >= 0 for i in indices)
+    if not whole:
+        return [(False, f"{name} must be indices (whole numbers >= 0), got {indices!r}")]
+    return [(len(set(indices)) == len(indices), f"{name} names an index twice: {indices}"),
+            (size <= 0 or all(i < size for i in indices),
+             f"{name} {indices} has an index beyond the {size} dimensions of the data")]
 
 
 # Training as the reference: AdamW lr 1e-4, betas (0.95, 0.999), weight decay 1e-6, cosine

@@ -75,6 +75,11 @@ class DiffusionPolicyModel(nn.Module):
             dims["env_state"] = config.env_state_dim
         self.normalizer = Normalizer(dims)
 
+    def normalizer_margins(self) -> dict[str, tuple[float, tuple[int, ...]]]:
+        """The action range's margin (``DiffusionConfig.action_margin``), for the training
+        loop's ``fit_normalizer``."""
+        return {"action": (self.config.action_margin, self.config.action_margin_dims)}
+
     def parameter_counts(self) -> dict[str, int]:
         vision = sum(p.numel() for p in self.encoders.parameters())
         unet = sum(p.numel() for p in self.unet.parameters())
@@ -83,7 +88,7 @@ class DiffusionPolicyModel(nn.Module):
     def global_condition(self, batch: dict[str, Any]) -> torch.Tensor:
         """(B, n_obs * (S + 2K * cameras)) from states (B, n_obs, S) and images
         {camera: (B, n_obs, 3, H, W)}."""
-        state = self.normalizer.normalize("state", batch["state"])
+        state = self.readings(self.normalizer.normalize("state", batch["state"]))
         env_state = self.normalizer.normalize("env_state", batch["env_state"]) \
             if self.config.use_env_state else None
         if state.dim() == 2:  # n_obs = 1 batches come without the step axis
@@ -100,6 +105,22 @@ class DiffusionPolicyModel(nn.Module):
             encoder = self.encoders["shared" if self.config.shared_encoder else camera]
             features.append(encoder(frames).view(batch_size, n_obs, -1))
         return torch.cat(features, -1).flatten(1)
+
+    def readings(self, state: torch.Tensor) -> torch.Tensor:
+        """The normalised state as the model sees it: ``state_drop``'s indices at 0, and in
+        training Gaussian noise of ``state_noise`` on ``state_noise_dims`` (the gripper
+        ablations; neither by default)."""
+        config = self.config
+        noisy = self.training and config.state_noise > 0
+        if not config.state_drop and not noisy:
+            return state
+        state = state.clone()
+        if noisy:
+            dims = list(config.state_noise_dims)
+            state[..., dims] += config.state_noise * torch.randn_like(state[..., dims])
+        if config.state_drop:
+            state[..., list(config.state_drop)] = 0.0
+        return state
 
     def loss(self, batch: dict[str, Any]) -> torch.Tensor:
         actions = self.normalizer.normalize("action", batch["actions"])  # (B, H, A)
