@@ -25,8 +25,10 @@ every label:
 
 from __future__ import annotations
 
+import json
 from collections.abc import Iterable, Sequence
 from dataclasses import asdict, dataclass
+from pathlib import Path
 from typing import Any
 
 SCORES = ("success", "val_loss")  # success: higher is better; val_loss: lower
@@ -180,3 +182,47 @@ def label(verdict: Verdict, *, epochs: float | None, wall_s: float | None,
         f", DDIM-10/DDPM-100 error {verdict.sampler_ratio:.2f}"
     return (f"{done} ({', '.join(parts)}; selected step {verdict.step}{ratio}): "
             f"{verdict.reason}. Rule: {rule.describe()}.")
+
+
+def _read_json(path: Path) -> dict | None:
+    try:
+        data = json.loads(path.read_text())
+    except (OSError, ValueError):
+        return None
+    return data if isinstance(data, dict) else None
+
+
+def checkpoint_training(checkpoint: str | None) -> str:
+    """One line on how far the weights at ``checkpoint`` (a run's folder, or one of its
+    snapshots ``RUN/snapshots/step_N``) trained, for the results' ``training`` column: the
+    run's label (``convergence.json``, written by ``benchmarks/train_until_converged.py``)
+    where its rule judged it; else its steps (and epochs, where the checkpoint records its
+    samples) and that no rule judged it, "the last step of its budget" where it is one.
+    "" where there is no checkpoint folder with a training record (a scripted policy, a
+    served one). Reads JSON files only."""
+    if not checkpoint:
+        return ""
+    folder = Path(checkpoint)
+    meta = _read_json(folder / "config.json")
+    if meta is None or not isinstance(meta.get("train_steps"), int):
+        return ""
+    steps, samples, batch = meta["train_steps"], meta.get("train_samples"), \
+        meta.get("batch_size")
+    where = f"{steps} steps"
+    if isinstance(samples, int) and samples > 0 and isinstance(batch, int):
+        where += f", {steps * batch / samples:.0f} epochs"
+    run = folder.parents[1] if folder.parent.name == "snapshots" else folder
+    judged = _read_json(run / "convergence.json")
+    if judged is not None and isinstance(judged.get("label"), str):
+        selected = (judged.get("verdict") or {}).get("step")
+        if steps == selected:
+            return judged["label"]
+        return f"{where}, not the selected snapshot of its run: {judged['label']}"
+    budget = meta.get("schedule_steps")
+    if budget is None:  # checkpoints from before the schedule was recorded: the run's steps
+        top = _read_json(run / "config.json")
+        budget = top.get("train_steps") if top else None
+    if isinstance(budget, int) and steps >= budget:
+        return (f"{where}, the last step of its {budget}-step budget: convergence not "
+                "judged by a rule, NOT shown to have converged")
+    return f"{where}: convergence not judged by a rule"

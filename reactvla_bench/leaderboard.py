@@ -24,6 +24,7 @@ and JS, no network) with sortable columns, the intervals, the plot and the prove
 from __future__ import annotations
 
 import base64
+import dataclasses
 import html
 import io
 import math
@@ -39,7 +40,7 @@ from .registry import layouts, suite_for
 from .results import FILLED, csv_line, latest_rows, provenance, read_rows
 from .stats import Z975, mean_interval, wilson_interval
 from .suites import Layout, PlanSettings
-from .summary import Aggregate, aggregate, printable
+from .summary import Aggregate, aggregate, checkpoint_label, printable
 
 FORMATS = ("md", "latex", "html", "csv")
 GENERIC_TABLES = ("auto", "runs", "terms", "reactivity", "reactivity-cells")
@@ -349,9 +350,34 @@ def runs_table(aggs: Sequence[Aggregate]) -> Table:
                  _rows(entries, headline), [_interval_note("both")])
 
 
+def training_notes(table: Table, aggs: Sequence[Aggregate]) -> Table:
+    """``table`` with a note per row whose checkpoint says how far it trained (the results'
+    ``training``: steps, epochs, and whether its stopping rule says it converged), so that
+    a row that did not converge says so wherever it is shown."""
+    labels: dict[str, list[str]] = {}
+    for agg in aggs:
+        if agg.training and agg.training not in labels.setdefault(agg.method, []):
+            labels[agg.method].append(agg.training)
+    notes = [f"Training of {row.name}: {'; '.join(labels[row.method])}"
+             for row in table.rows if labels.get(row.method)]
+    if not notes:  # a table whose rows are not the aggregates' methods (reactivity): by
+        # checkpoint
+        by_checkpoint: dict[str, str] = {}
+        for agg in aggs:
+            if agg.training:
+                by_checkpoint[checkpoint_label(agg.checkpoint)] = agg.training
+        notes = [f"Training of {name}: {text}" for name, text in by_checkpoint.items()]
+    return dataclasses.replace(table, notes=[*table.notes, *notes]) if notes else table
+
+
 def tables_for(aggs: Sequence[Aggregate], kind: str) -> list[Table]:
     """The tables of ``kind``: a layout's name, ``runs``, or ``auto`` (a table per suite
-    layout that covers some results, then the runs table of the results none covers)."""
+    layout that covers some results, then the runs table of the results none covers);
+    each with its rows' training notes (``training_notes``)."""
+    return [training_notes(table, aggs) for table in _tables_for(aggs, kind)]
+
+
+def _tables_for(aggs: Sequence[Aggregate], kind: str) -> list[Table]:
     known = layouts()
     if kind == "runs":
         return [runs_table(aggs)]

@@ -16,6 +16,7 @@ from datetime import datetime, timezone
 from typing import Any
 
 from .config import RunConfig
+from .convergence import checkpoint_training
 from .executors import EXECUTOR_VERSION
 from .harness import EpisodeOutcome
 from .motion import MOTION_METRICS
@@ -46,6 +47,8 @@ class Plan:
     suite: Suite
     digest: str  # the checkpoint's (results.checkpoint_digest), hashed once
     episodes: tuple[Episode, ...]
+    # how far the checkpoint trained (convergence.checkpoint_training), read once
+    training: str = ""
     # --shared-policy: the server the players reach the run's policy at (url, token)
     policy_server: tuple[str, str] | None = None
 
@@ -76,7 +79,7 @@ def plan_run(config: RunConfig) -> Plan:
     """The plan of ``config``: its suite's episodes, each with its resume key."""
     suite = suite_for(config.env_id)
     plan = Plan(config=config, suite=suite, digest=checkpoint_digest(config.checkpoint),
-                episodes=())
+                episodes=(), training=checkpoint_training(config.checkpoint))
     episodes = []
     for episode in suite.plan(settings_of(config)):
         key = resume_key({name: format_value(value)
@@ -153,4 +156,5 @@ def make_row(plan: Plan, episode: Episode, outcome: EpisodeOutcome,
         **{name: outcome.motion.get(name) for name in MOTION_METRICS},
         **provenance(config.device),
         "finished_at": datetime.now(timezone.utc).isoformat(timespec="seconds"),
+        "training": plan.training,
     }

@@ -84,6 +84,9 @@ SCORES = [  # beside the cumulative reward: scores that compare across horizons 
 PROVENANCE = [
     "package_version", "git_commit", "mujoco_version", "torch_version", "python_version",
     "device", "host", "finished_at",
+    # how far the checkpoint trained and whether its stopping rule says it converged
+    # (convergence.checkpoint_training), as its folder said when the episode ran
+    "training",
 ]
 COLUMNS = MEASURED + SETTINGS + SCORES + PROVENANCE
 # Columns that may differ between two runs of the same episodes (wall-clock measurements).

@@ -148,6 +148,7 @@ class Aggregate:
     disturbance: str = ""  # the kind of the episodes' planned disturbance ('' for none)
     distinction: str = ""  # set by aggregate() where the label alone would be ambiguous
     seeds_pooled: int = 0  # with pool_seeds: how many checkpoints (training seeds) pooled
+    training: str = ""  # how far its checkpoint trained (summary.training_label)
 
     @property
     def method(self) -> str:
@@ -251,10 +252,24 @@ def aggregate(rows: list[Mapping[str, str]], pool_seeds: bool = False) -> list[A
             term_steps=_mean_terms(members),
             seeds_pooled=len({row["checkpoint"] for row in members})
             if pool_seeds and checkpoint else 0,
+            training=training_label(members),
         ))
     _distinguish(result)
     _relate_to_expert(result)
     return result
+
+
+def training_label(rows: list[Mapping[str, str]]) -> str:
+    """How far the rows' checkpoint trained (the results' ``training``), as its newest row
+    says (a run trained further relabels its snapshots); where the rows pool several
+    checkpoints (training seeds), each one's, by its folder's name."""
+    newest: dict[str, str] = {}
+    for row in rows:
+        if row.get("training"):
+            newest[row["checkpoint"]] = row["training"]
+    if len(newest) <= 1:
+        return next(iter(newest.values()), "")
+    return "; ".join(f"{checkpoint_label(path)}: {text}" for path, text in newest.items())
 
 
 def _mean_terms(rows: list[Mapping[str, str]]) -> dict[str, float]:

@@ -278,6 +278,10 @@ def test_each_policy_has_a_low_dimensional_variant(policy, demos, tmp_path):
                               episodes=1, max_steps=12,
                               env_kwargs={"obs_mode": "state"})).rows
     assert rows[0]["error"] == "" and int(rows[0]["steps"]) == 12
+    # the row says how far its checkpoint trained: the whole (2-step) budget, no rule
+    assert rows[0]["training"].startswith("2 steps, ")
+    assert rows[0]["training"].endswith("the last step of its 2-step budget: convergence "
+                                        "not judged by a rule, NOT shown to have converged")
     # the object poses reach the action: other poses, another chunk (same noise)
     from reactvla_bench.policies.common.datasets import load_demos
 
