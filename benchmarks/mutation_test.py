@@ -313,6 +313,20 @@ MUTATIONS += [
              "noisy = self.training and config.state_noise > 0", "noisy = config.state_noise > 0"),
     Mutation("gripper", "reading noise on every index", D + "modeling_diffusion.py",
              "dims = list(config.state_noise_dims)", "dims = slice(None)"),
+    Mutation("labels", "every snapshot of a judged run given the run's label", C,
+             "        if steps == selected:\n", "        if True:\n"),
+    Mutation("labels", "the budget's last step not flagged", C,
+             "if isinstance(budget, int) and steps >= budget:",
+             "if isinstance(budget, int) and steps > budget:"),
+    Mutation("labels", "epochs from steps over samples, not times the batch", C,
+             'where += f", {steps * batch / samples:.0f} epochs"',
+             'where += f", {steps / samples:.0f} epochs"'),
+    Mutation("labels", "the oldest row's label wins", "reactvla_bench/summary.py",
+             '            newest[row["checkpoint"]] = row["training"]\n',
+             '            newest.setdefault(row["checkpoint"], row["training"])\n'),
+    Mutation("labels", "no training notes in the tables", "reactvla_bench/leaderboard.py",
+             "return [training_notes(table, aggs) for table in _tables_for(aggs, kind)]",
+             "return _tables_for(aggs, kind)"),
     Mutation("gripper", "reading noise of variance state_noise, not its sd",
              D + "modeling_diffusion.py", "state[..., dims] += config.state_noise * torch",
              "state[..., dims] += config.state_noise ** 0.5 * torch"),
@@ -349,6 +363,7 @@ TESTS = {
     "normalizer": ["tests/test_normalize.py"],
     "convergence": ["tests/test_convergence.py"],
     "gripper": ["tests/test_gripper_ablations.py"],
+    "labels": ["tests/test_training_labels.py"],
 }
 
 
