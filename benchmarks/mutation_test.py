@@ -324,6 +324,9 @@ MUTATIONS += [
     Mutation("labels", "the oldest row's label wins", "reactvla_bench/summary.py",
              '            newest[row["checkpoint"]] = row["training"]\n',
              '            newest.setdefault(row["checkpoint"], row["training"])\n'),
+    Mutation("labels", "compare's report without the training of its sides",
+             "reactvla_bench/compare.py", "        if trained:\n            lines +=",
+             "        if False:\n            lines +="),
     Mutation("labels", "no training notes in the tables", "reactvla_bench/leaderboard.py",
              "return [training_notes(table, aggs) for table in _tables_for(aggs, kind)]",
              "return _tables_for(aggs, kind)"),
@@ -363,7 +366,7 @@ TESTS = {
     "normalizer": ["tests/test_normalize.py"],
     "convergence": ["tests/test_convergence.py"],
     "gripper": ["tests/test_gripper_ablations.py"],
-    "labels": ["tests/test_training_labels.py"],
+    "labels": ["tests/test_training_labels.py", "tests/test_compare.py"],
 }
 
 

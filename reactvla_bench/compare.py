@@ -40,7 +40,7 @@ import numpy as np
 
 from . import stats
 from .leaderboard import md_escape, score_column
-from .summary import kwargs_label, timing_label
+from .summary import kwargs_label, timing_label, training_label
 
 RESAMPLES = 10_000
 
@@ -330,4 +330,11 @@ def report(rows: Sequence[Mapping[str, str]], a: Selector, b: Selector,
     if poi is not None:
         lines += ["", f"Mean probability of improvement P({name_a} > {name_b}) over the tasks: "
                       f"{poi[0]:.2f} {_interval(poi[1], 2)}"]
+    # how far each side's checkpoints trained (the results' training column, newest row)
+    for side, selector in (("A", a), ("B", b)):
+        trained = training_label([row for row in rows if row["env_id"] in used
+                                  and selector.matches(row)])
+        if trained:
+            lines += ["", f"Training of {side} ({md_escape(str(selector))}): "
+                          f"{md_escape(trained)}"]
     return "\n".join(lines) + "\n"

@@ -179,3 +179,13 @@ def test_pooling_seeds_makes_one_entry_per_training_run_family():
     assert pooled["a"].episodes == 6 and pooled["a"].seeds_pooled == 2
     assert pooled["a"].reward_mean == pytest.approx(6.0)
     assert pooled["a"].method == "a (a-state, 2 seeds)" and pooled["hold"].method == "hold"
+
+
+def test_the_report_says_how_far_each_sides_checkpoints_trained():
+    rows = [row("a", s, 1.0 + s, checkpoint="ck/a", training="NOT converged (old)")
+            for s in range(3)]
+    rows += [row("a", 3, 4.0, checkpoint="ck/a", training="NOT converged (8000 steps)")]
+    rows += [row("b", s, float(s)) for s in range(4)]  # a reference: no checkpoint, no label
+    text = report(rows, Selector("a"), Selector("b"))
+    assert "Training of A (a): NOT converged (8000 steps)" in text  # the newest row's
+    assert "(old)" not in text and "Training of B" not in text
