@@ -17,6 +17,13 @@ as the harness's ("+ reset") and without. With ``--executors`` each executor is 
 same episodes, interleaved episode by episode so that a change in the machine's load falls
 on all of them alike; ``--chunk`` makes the policy return chunks (``hold`` repeats its
 command K times).
+
+``--replay`` plays each seed's episode back from a recording of the env's own outputs (made
+once, with the hold action), whatever the actions: no physics runs between two steps, so
+the harness's code and data stay in the CPU's caches. Its "us per step" beside the same
+column of a run without ``--replay`` separates what the harness's own work costs from what
+it costs after each physics step has evicted it (the shares mean nothing there: the env
+step costs next to nothing).
 """
 
 from __future__ import annotations
@@ -57,6 +64,32 @@ class ChunkedHold:
         return np.repeat(self.infer(obs)[None], n, axis=0)
 
 
+class Replay(gym.Wrapper):
+    """Each seed's episode of the env, recorded once with the hold action and then played
+    back whatever the actions (``--replay``)."""
+
+    def __init__(self, env: gym.Env):
+        super().__init__(env)
+        self.tapes: dict = {}
+        self.tape: list = []
+        self.at = 0
+
+    def reset(self, *, seed=None, options=None):
+        first = self.env.reset(seed=seed, options=options)
+        if seed not in self.tapes:
+            tape, hold = [], self.env.unwrapped.hold_action()
+            while not tape or not (tape[-1][2] or tape[-1][3]):
+                tape.append(self.env.step(hold))
+            self.tapes[seed] = (first, tape)
+        first, self.tape = self.tapes[seed]
+        self.at = 0
+        return first
+
+    def step(self, action):
+        self.at += 1
+        return self.tape[self.at - 1]
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--env", default="RoboIMI-Transfer-v0")
@@ -64,8 +97,12 @@ def main() -> None:
     parser.add_argument("--executors", nargs="+", default=["sync"])
     parser.add_argument("--latency", default="ms:100", help="for the executors but sync")
     parser.add_argument("--chunk", type=int, default=1)
+    parser.add_argument("--replay", action="store_true",
+                        help="play recorded episodes back: the harness with warm caches")
     args = parser.parse_args()
     env = gym.make(args.env, obs_mode="state")
+    if args.replay:
+        env = Replay(env)
     policy = ChunkedHold(args.chunk)
     timings = {name: Timing(executor=name, latency="" if name == "sync" else args.latency)
                for name in args.executors}
@@ -92,7 +129,9 @@ def main() -> None:
     print(f"# harness overhead, {datetime.now(timezone.utc):%Y-%m-%d %H:%M} UTC, "
           f"{platform.node()}, reactvla-bench {reactvla_bench.__version__}")
     print(f"{args.env}, hold policy (chunk {args.chunk}), obs_mode=state, {args.episodes} "
-          f"episodes per executor (latency {args.latency} for all but sync)")
+          f"episodes per executor (latency {args.latency} for all but sync)"
+          + (", played back from recordings (--replay: warm caches, shares meaningless)"
+             if args.replay else ""))
     print("| executor | steps | wall s | env.step | env.reset | infer | harness | of it metrics "
           "| us per step | harness + reset |")
     print("|---|---:|---:|---:|---:|---:|---:|---:|---:|---:|")
