@@ -18,6 +18,7 @@ per step the executor was asked about and one per run (``episode_commands``).
 
 from __future__ import annotations
 
+import functools
 import math
 from collections.abc import Sequence
 from typing import Any
@@ -66,15 +67,11 @@ def episode_commands(records: Sequence[tuple[Any, int, int, float]]) -> tuple[An
     runs, steps = (lengths, sources, ages), sum(lengths)
     try:  # one concatenation of the flat commands: actions that are arrays of one size
         first = rows[0] if counts[0] == 0 else rows[0][0]
-        if first.ndim == 1 and not any(counts):  # a command per step (no run)
-            flat = np.concatenate(rows)
-        elif first.ndim == 1:  # flat actions: only the runs are reshaped
-            flat = np.concatenate([command if n == 0 else command[:n].reshape(-1)
-                                   for command, n in zip(rows, counts, strict=True)])
-        else:
-            flat = np.concatenate([command.reshape(-1) if n == 0 else command[:n].reshape(-1)
-                                   for command, n in zip(rows, counts, strict=True)])
-        if flat.dtype != object and flat.size == steps * first.size:
+        # axis=None flattens each piece itself; a run is cut only where it was cut short
+        flat = np.concatenate(rows if not any(counts) else
+                              [command if n == 0 or n == len(command) else command[:n]
+                               for command, n in zip(rows, counts, strict=True)], axis=None)
+        if flat.dtype != object and flat.size == steps * np.size(first):
             return flat.reshape(steps, -1), runs
     except (AttributeError, TypeError, ValueError):
         pass  # commands that are not arrays (a dict action), or of different sizes
@@ -154,18 +151,25 @@ def run_metrics(commands: Sequence[Any] | np.ndarray,
     if values is None:
         return out  # commands of a space that is not an array (a dict action): none
     if joints is not None:
-        values = values[:, list(joints)]
+        values = values.take(_index(tuple(joints)), axis=1)
     if steps < 2:
         return out
     # the first difference, in float64: the jumps are its rows at the changes, the jerk
     # its second difference
     first = np.subtract(values[1:], values[:-1], dtype=np.float64)
     if change:
-        step = first[[t - 1 for t in change]]
+        step = first.take([t - 1 for t in change], axis=0)
         jumps = [math.sqrt(x) for x in np.einsum("ij,ij->i", step, step).tolist()]
         out["boundary_jump_mean"] = sum(jumps) / len(jumps)
         out["boundary_jump_max"] = max(jumps)
     if steps >= 4 and period_s > 0:
-        third = np.diff(first, n=2, axis=0)  # the jerk times the period cubed
+        second = first[1:] - first[:-1]  # np.diff's, without its checks
+        third = second[1:] - second[:-1]  # the jerk times the period cubed
         out["jerk_rms"] = math.sqrt(float(np.vdot(third, third)) / third.size) / period_s ** 3
     return out
+
+
+@functools.lru_cache(maxsize=64)
+def _index(joints: tuple[int, ...]) -> np.ndarray:
+    """``joints`` as an index array, made once per tuple (a suite's are fixed)."""
+    return np.array(joints, dtype=np.intp)

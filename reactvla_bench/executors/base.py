@@ -39,6 +39,7 @@ each episode. Executors register under the entry-point group ``reactvla_bench.ex
 
 from __future__ import annotations
 
+import itertools
 from typing import Any, ClassVar
 
 import numpy as np
@@ -213,10 +214,14 @@ class Executor:
         of all arrivals come from one array (a few NumPy calls for the episode: the harness
         overhead counts them)."""
         short, news, olds, counts = 0, [], [], []
+        # the default rule inline (no call per arrival), an executor's own where it has one
+        feasible = None if type(self).feasible is Executor.feasible else self.feasible
         for previous, before, origin, chunk, t in self._arrivals:
-            if not self.feasible(previous, before, origin, t):
+            end = before + len(previous)
+            if (end < t) if feasible is None else not feasible(previous, before, origin, t):
                 short += 1
-            first, last = max(origin, before), min(t, before + len(previous))
+            first = origin if origin > before else before
+            last = t if t < end else end
             if last > first:
                 news.append(chunk[first - origin:last - origin])
                 olds.append(previous[first - before:last - before])
@@ -227,12 +232,10 @@ class Executor:
         if new.ndim != 2:  # chunks of scalars, or of actions that are not flat
             new, old = new.reshape(len(new), -1), old.reshape(len(old), -1)
         gap = np.subtract(new, old, dtype=np.float64)
-        distances = np.sqrt(np.einsum("ij,ij->i", gap, gap)).tolist()
-        means, at = [], 0
-        for count in counts:
-            means.append(sum(distances[at:at + count]) / count)  # over the delay's steps
-            at += count
-        return short, means
+        distances = np.sqrt(np.einsum("ij,ij->i", gap, gap))
+        # the mean over each arrival's steps: the sums from each one's first row
+        starts = [0, *itertools.accumulate(counts[:-1])]
+        return short, (np.add.reduceat(distances, starts) / counts).tolist()
 
     def feasible(self, previous: np.ndarray, previous_origin: int, origin: int,
                  t: int) -> bool:

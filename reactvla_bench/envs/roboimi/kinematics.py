@@ -79,9 +79,7 @@ class ToolChain:
             if self.start is None:
                 self.start = offset  # the site's point, fixed
             else:
-                self.steps.append(("map", None if np.allclose(rotation, np.eye(3), rtol=0,
-                                                              atol=1e-15) else rotation,
-                                   offset))
+                self.steps += _fixed_map(rotation, offset)
             if entry[1] is not None:
                 axis = entry[2]
                 self.steps.append(("turn", entry[1], _coordinate_plane(axis) or axis))
@@ -91,16 +89,17 @@ class ToolChain:
         """Tool-centre-point positions (N, 3) at the joint angles ``q`` (N, 7). The points
         are one (3, N) array carried from the tip up: a hinge about a coordinate axis (all
         of RoboIMI's) turns the two coordinates of its plane, any other turns by
-        Rodrigues' formula, v cos(a) + (k x v) sin(a) + k (k . v) (1 - cos(a))."""
+        Rodrigues' formula, v cos(a) + (k x v) sin(a) + k (k . v) (1 - cos(a)); a fixed map
+        that moves along one coordinate adds to that row alone, the identity is skipped
+        (``_fixed_map``)."""
         q = np.asarray(q, dtype=float).reshape(-1, len(ARM_JOINTS)) - self.refs
         cos, sin = np.cos(q).T, np.sin(q).T  # (7, N)
         point = np.repeat(self.start[:, None], len(q), axis=1)
         for kind, a, b in self.steps:  # in place where it can: few and small arrays
-            if kind == "map":
-                if a is None:
-                    point += b[:, None]
-                else:
-                    point = a @ point + b[:, None]
+            if kind == "shift":
+                point[a] += b
+            elif kind == "map":
+                point = point + b[:, None] if a is None else a @ point + b[:, None]
             elif isinstance(b, tuple):
                 i, j, sign = b
                 c, s = cos[a], (sin[a] if sign > 0 else -sin[a])
@@ -115,6 +114,19 @@ class ToolChain:
                 cross = np.array([[0.0, -b[2], b[1]], [b[2], 0.0, -b[0]], [-b[1], b[0], 0.0]])
                 point = point * c + (cross @ point) * s + np.outer(b, (b @ point) * (1.0 - c))
         return point.T
+
+
+def _fixed_map(rotation: np.ndarray, offset: np.ndarray) -> list[tuple]:
+    """The steps of the fixed map p -> R p + t between two hinges: none for the identity,
+    ("shift", coordinate, t_k) for a move along one coordinate, else ("map", R or None, t)."""
+    if not np.allclose(rotation, np.eye(3), rtol=0, atol=1e-15):
+        return [("map", rotation, offset)]
+    moved = np.flatnonzero(offset)
+    if len(moved) == 0:
+        return []
+    if len(moved) == 1:
+        return [("shift", int(moved[0]), float(offset[moved[0]]))]
+    return [("map", None, offset)]
 
 
 def _coordinate_plane(axis: np.ndarray) -> tuple[int, int, float] | None:

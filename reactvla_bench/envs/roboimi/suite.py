@@ -111,9 +111,10 @@ class RoboIMISuite(Suite):
             return None
         arm = np.asarray(commands[step:])[:, 8:15]  # the right arm's joints (a view of an array)
         tool = env.unwrapped.tool_positions("right", arm)
-        # the tool's displacement since step ``step`` along the unit direction
-        along = ((tool[:, 0] - tool[0, 0]) * dx + (tool[:, 1] - tool[0, 1]) * dy) / length
-        hit = np.flatnonzero(along >= threshold)
+        # the tool's displacement since step ``step`` along the unit direction: a threshold
+        # on its position along it, offset by where it was at ``step``
+        along = tool[:, :2] @ np.array([dx / length, dy / length])
+        hit = np.flatnonzero(along >= along[0] + threshold)
         return int(hit[0]) if hit.size else None
 
     def layouts(self) -> list[Layout]:
