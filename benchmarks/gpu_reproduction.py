@@ -15,10 +15,13 @@ the rule's (by validation rollouts for ReactVLA and Diffusion Policy, by the low
 validation loss for ACT). Everything goes under ``--out``: demos/, ck/ (each run's
 convergence.csv and convergence.json beside its snapshots), results.csv, and report.md (each
 run's training label, the leaderboard table and the compare output), the machine and torch
-version on its first line. The defaults fit the device's 15 minutes on
-one H100 with 16 cores: one training seed, 4000 steps each at batch 64, 10 validation and
-50 test episodes with 8 workers. ``--tiny`` runs every stage at a toy size on the CPU
-(its numbers mean nothing; the test suite runs it to keep the script working).
+version on its first line. The defaults: one training seed, a budget of 4000 steps at batch
+64 with a snapshot every 500 (8 snapshots: a rule needs its window of 5 without a gain
+after the last gain, so with fewer a run can only end "not converged"), 10 validation and
+50 test episodes with 8 workers. They were sized for the device's 15 minutes on one H100
+with 16 cores before the rules' rollouts every 500 steps (and Diffusion Policy's offline
+errors) were added, and are not yet timed again. ``--tiny`` runs every stage at a toy size
+on the CPU (its numbers mean nothing; the test suite runs it to keep the script working).
 """
 
 from __future__ import annotations
@@ -51,7 +54,7 @@ def main() -> int:
     parser.add_argument("--policies", nargs="+", default=["reactvla", "act", "diffusion"])
     parser.add_argument("--seeds", nargs="+", type=int, default=[0])
     parser.add_argument("--steps", type=int, default=4000)
-    parser.add_argument("--every", type=int, default=1000, help="steps between snapshots")
+    parser.add_argument("--every", type=int, default=500, help="steps between snapshots")
     parser.add_argument("--batch-size", type=int, default=64)
     parser.add_argument("--demos", type=int, default=50)
     parser.add_argument("--val-demos", type=int, default=10)

@@ -125,11 +125,24 @@ def main() -> int:
     points_path = run / "convergence.csv"
     points = read_points(points_path)
     if (run / "config.json").is_file():
+        meta = json.loads((run / "config.json").read_text())
         # a cosine schedule of another length would jump the learning rate back up
-        planned = json.loads((run / "config.json").read_text()).get("schedule_steps")
+        planned = meta.get("schedule_steps")
         if planned is not None and planned != args.budget:
             raise SystemExit(f"error: {run} is trained on a schedule of {planned} steps; "
                              f"--budget {args.budget} would change it (start a new run)")
+        # a resumed run keeps its batch and its configuration: refuse what would change them
+        # (the configuration is read back from the run, an override would be ignored)
+        batch = meta.get("batch_size")
+        if args.batch_size is not None and batch is not None and batch != args.batch_size:
+            raise SystemExit(f"error: {run} is trained at batch {batch}; --batch-size "
+                             f"{args.batch_size} would change it (start a new run)")
+        trained = meta.get("config", {})
+        for key, value in overrides.items():
+            if json.dumps(trained.get(key)) != json.dumps(value):
+                raise SystemExit(f"error: {run} is trained with {key}="
+                                 f"{json.dumps(trained.get(key))}; --config-kwargs {key}="
+                                 f"{json.dumps(value)} would change it (start a new run)")
     demos = env_id = instruction = None
     verdict = None
     for target in range(args.every, args.budget + 1, args.every):

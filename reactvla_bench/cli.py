@@ -540,7 +540,8 @@ def cmd_leaderboard(args: argparse.Namespace) -> int:
                       reactivity.reactivity_cells(rows, args.reference_executor)]
         except ValueError as error:
             raise UsageError(str(error)) from None
-        tables = [leaderboard.training_notes(table, aggregates) for table in tables]
+        tables = [leaderboard.training_notes(table, aggregates, by_checkpoint=True)
+                  for table in tables]
         draw, page_plot = reactivity.plot, lambda: _plot_or_none(reactivity.plot_png, rows)
     else:
         tables = leaderboard.tables_for(aggregates, args.table)

@@ -219,10 +219,13 @@ def checkpoint_training(checkpoint: str | None) -> str:
             return judged["label"]
         return f"{where}, not the selected snapshot of its run: {judged['label']}"
     budget = meta.get("schedule_steps")
-    if budget is None:  # checkpoints from before the schedule was recorded: the run's steps
-        top = _read_json(run / "config.json")
-        budget = top.get("train_steps") if top else None
     if isinstance(budget, int) and steps >= budget:
         return (f"{where}, the last step of its {budget}-step budget: convergence not "
                 "judged by a rule, NOT shown to have converged")
+    if budget is None:  # checkpoints from before the schedule was recorded: the run's steps
+        top = _read_json(run / "config.json")
+        last = top.get("train_steps") if top else None
+        if isinstance(last, int) and steps >= last:
+            return (f"{where}, the last step of its run (its budget is not recorded): "
+                    "convergence not judged by a rule, NOT shown to have converged")
     return f"{where}: convergence not judged by a rule"

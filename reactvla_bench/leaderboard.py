@@ -40,7 +40,7 @@ from .registry import layouts, suite_for
 from .results import FILLED, csv_line, latest_rows, provenance, read_rows
 from .stats import Z975, mean_interval, wilson_interval
 from .suites import Layout, PlanSettings
-from .summary import Aggregate, aggregate, checkpoint_label, printable
+from .summary import Aggregate, aggregate, printable
 
 FORMATS = ("md", "latex", "html", "csv")
 GENERIC_TABLES = ("auto", "runs", "terms", "reactivity", "reactivity-cells")
@@ -350,52 +350,68 @@ def runs_table(aggs: Sequence[Aggregate]) -> Table:
                  _rows(entries, headline), [_interval_note("both")])
 
 
-def training_notes(table: Table, aggs: Sequence[Aggregate]) -> Table:
-    """``table`` with a note per row whose checkpoint says how far it trained (the results'
+def training_notes(table: Table, aggs: Sequence[Aggregate], by_checkpoint: bool = False
+                   ) -> Table:
+    """``table`` with a note on how far each of its rows' checkpoints trained (the results'
     ``training``: steps, epochs, and whether its stopping rule says it converged), so that
-    a row that did not converge says so wherever it is shown."""
-    labels: dict[str, list[str]] = {}
+    a row that did not converge says so wherever it is shown. ``aggs``: the aggregates the
+    table shows (of its envs only); a row of several envs names each env's label. With
+    ``by_checkpoint`` (tables whose rows are not the aggregates' methods: the reactivity
+    tables), a note per checkpoint, named by its path. Each note once."""
+    labels: dict[str, dict[str, str]] = {}  # method -> env -> label
     for agg in aggs:
-        if agg.training and agg.training not in labels.setdefault(agg.method, []):
-            labels[agg.method].append(agg.training)
-    notes = [f"Training of {row.name}: {'; '.join(labels[row.method])}"
-             for row in table.rows if labels.get(row.method)]
-    if not notes:  # a table whose rows are not the aggregates' methods (reactivity): by
-        # checkpoint
-        by_checkpoint: dict[str, str] = {}
-        for agg in aggs:
-            if agg.training:
-                by_checkpoint[checkpoint_label(agg.checkpoint)] = agg.training
-        notes = [f"Training of {name}: {text}" for name, text in by_checkpoint.items()]
+        if agg.training:
+            labels.setdefault(agg.method, {})[agg.env_id] = agg.training
+    notes: list[str] = []
+    if by_checkpoint:
+        several = len({a.env_id for a in aggs}) > 1
+        named = {(agg.checkpoint, agg.env_id): agg.training for agg in aggs if agg.training}
+        notes = [f"Training of {path}" + (f" on {env}" if several else "") + f": {text}"
+                 for (path, env), text in named.items()]
+    else:
+        for row in table.rows:
+            envs = labels.get(row.method, {})
+            if len(set(envs.values())) == 1:
+                notes.append(f"Training of {row.name}: {next(iter(envs.values()))}")
+            else:
+                notes += [f"Training of {row.name} on {env}: {text}"
+                          for env, text in envs.items()]
+    notes = list(dict.fromkeys(notes))
     return dataclasses.replace(table, notes=[*table.notes, *notes]) if notes else table
 
 
 def tables_for(aggs: Sequence[Aggregate], kind: str) -> list[Table]:
     """The tables of ``kind``: a layout's name, ``runs``, or ``auto`` (a table per suite
     layout that covers some results, then the runs table of the results none covers);
-    each with its rows' training notes (``training_notes``)."""
-    return [training_notes(table, aggs) for table in _tables_for(aggs, kind)]
+    each with its rows' training notes (``training_notes``, from the aggregates of the
+    envs it covers)."""
+    return [training_notes(table, shown) for table, shown in _tables_for(aggs, kind)]
 
 
-def _tables_for(aggs: Sequence[Aggregate], kind: str) -> list[Table]:
+def _tables_for(aggs: Sequence[Aggregate], kind: str) -> list[tuple[Table, list[Aggregate]]]:
+    """Each table of ``kind`` with the aggregates of the envs it covers."""
     known = layouts()
+
+    def covered(ids) -> list[Aggregate]:
+        return [a for a in aggs if a.env_id in ids]
+
     if kind == "runs":
-        return [runs_table(aggs)]
+        return [(runs_table(aggs), list(aggs))]
     if kind == "terms":
-        return [terms_table(aggs)]
+        return [(terms_table(aggs), list(aggs))]
     if kind in known:
-        return [layout_table(known[kind], aggs)]
+        return [(layout_table(known[kind], aggs), covered(known[kind].env_ids()))]
     if kind != "auto":
         raise ValueError(f"unknown table {kind!r}; choose one of {', '.join(table_names())}")
-    chosen, covered = [], set()
+    chosen, ids_covered = [], set()
     for layout in known.values():
         ids = layout.env_ids()
         if any(a.env_id in ids for a in aggs):
-            chosen.append(layout_table(layout, aggs))
-            covered |= ids
-    others = [a for a in aggs if a.env_id not in covered]
+            chosen.append((layout_table(layout, aggs), covered(ids)))
+            ids_covered |= ids
+    others = [a for a in aggs if a.env_id not in ids_covered]
     if others:
-        chosen.append(runs_table(others))
+        chosen.append((runs_table(others), others))
     return chosen
 
 

@@ -261,15 +261,24 @@ def aggregate(rows: list[Mapping[str, str]], pool_seeds: bool = False) -> list[A
 
 def training_label(rows: list[Mapping[str, str]]) -> str:
     """How far the rows' checkpoint trained (the results' ``training``), as its newest row
-    says (a run trained further relabels its snapshots); where the rows pool several
-    checkpoints (training seeds), each one's, by its folder's name."""
-    newest: dict[str, str] = {}
+    says (a run trained further relabels its snapshots). Where the rows hold several
+    checkpoints (pooled training seeds, or the tasks of a comparison), each one's, named
+    by its file name (and env, where there are several), "no training record" for one
+    whose rows have none; "" where no row has one."""
+    newest: dict[tuple[str, str], str] = {}
     for row in rows:
-        if row.get("training"):
-            newest[row["checkpoint"]] = row["training"]
-    if len(newest) <= 1:
-        return next(iter(newest.values()), "")
-    return "; ".join(f"{checkpoint_label(path)}: {text}" for path, text in newest.items())
+        key = (row.get("env_id", ""), row.get("checkpoint", ""))
+        if row.get("training") or key not in newest:
+            newest[key] = row.get("training") or newest.get(key, "")
+    if not any(newest.values()):
+        return ""
+    if len(newest) == 1:
+        return next(iter(newest.values()))
+    several = len({env for env, _ in newest}) > 1
+    return "; ".join(f"{checkpoint_label(path) if path else 'no checkpoint'}"
+                     + (f" on {env}" if several else "")
+                     + f": {text or 'no training record'}"
+                     for (env, path), text in newest.items())
 
 
 def _mean_terms(rows: list[Mapping[str, str]]) -> dict[str, float]:

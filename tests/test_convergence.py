@@ -142,6 +142,14 @@ def test_train_until_converged_trains_scores_judges_and_resumes(tmp_path):
     assert (run / "training" / "log.csv").read_text() == log  # nothing trained
     assert (run / "convergence_rollouts.csv").read_text() == rollouts  # nothing played
     assert (run / "convergence.csv").read_text().splitlines() == rows
+    # a resumed run keeps its batch and configuration: what would change them is refused
+    for extra, message in ((["--batch-size", "3"], "is trained at batch 4"),
+                           (["--config-kwargs", "action_margin=0.2"],
+                            "is trained with action_margin=0.0")):
+        changed = subprocess.run(command + extra, capture_output=True, text=True, timeout=900)
+        assert changed.returncode == 1 and message in changed.stderr, changed.stderr[-500:]
+        assert "Traceback" not in changed.stderr
+    assert (run / "training" / "log.csv").read_text() == log
     # a clone with the figures of steps 2 but neither the snapshot of 4 nor the training
     # state: it refuses to train a second run into the first one's curve
     (run / "convergence.csv").write_text("\n".join(rows[:2]) + "\n")

@@ -661,6 +661,28 @@ def test_the_prefix_error_of_a_hand_made_episode():
     assert outcome.executor_stats["prefix_error_mean"] == pytest.approx(0.5)
 
 
+def test_the_executor_counters_of_hand_made_arrivals():
+    """Three arrivals, worked by hand: (the chunk before, its origin, the new chunk's origin,
+    the new chunk, the step it arrived at). The first overlaps the chunk before on steps
+    2..3 (2 steps, distance 1 each), the second on step 6 alone (distance 3), the third's
+    chunk before covered steps 5..8 and it arrived at 10: step 9 had none, infeasible, and
+    its origin 9 leaves no overlap. Means per arrival: 1 and 3 (their own steps, not a
+    neighbour's)."""
+    executor = parse_executor("async").build()
+    executor.reset()
+    ones = np.ones((4, 2), np.float32)
+    executor._arrivals = [
+        (np.zeros((4, 2), np.float32), 0, 2, ones / np.sqrt(2), 4),
+        (np.zeros((4, 2), np.float32), 3, 6, 3 * ones / np.sqrt(2), 7),
+        (np.zeros((4, 2), np.float32), 5, 9, ones, 10),
+    ]
+    short, means = executor._measure()
+    assert short == 1
+    assert means == pytest.approx([1.0, 3.0])
+    stats = executor.stats()
+    assert stats["infeasible_calls"] == 1 and stats["prefix_error_mean"] == pytest.approx(2.0)
+
+
 def test_the_motion_metrics_of_a_hand_made_episode():
     from reactvla_bench.motion import motion_metrics
 

@@ -152,3 +152,15 @@ def test_training_fits_the_widened_range_and_saves_it(tmp_path):
         margin = 0.2 * width[i] if i in named else 0.0
         assert norm.action_min[i].item() == pytest.approx((low[i] - margin).item(), abs=1e-6)
         assert norm.action_max[i].item() == pytest.approx((high[i] + margin).item(), abs=1e-6)
+
+
+def test_a_margin_leaves_a_dimension_under_the_constant_rule_as_it_is():
+    normalizer = Normalizer({"action": 2})
+    # a range of 9e-5, under the rule's 1e-4: scale 1, maps to (x - min); widened by a
+    # quarter each side it would pass 1e-4 and map its extremes to +-2/3
+    normalizer.fit("action", torch.tensor([[0.0, 1.0], [9e-5, 3.0]], dtype=torch.float64))
+    before = normalizer.normalize("action", torch.tensor([[9e-5, 3.0]], dtype=torch.float64))
+    normalizer.widen("action", 0.25)
+    after = normalizer.normalize("action", torch.tensor([[9e-5, 3.0]], dtype=torch.float64))
+    assert after[0, 0].item() == pytest.approx(before[0, 0].item())
+    assert after[0, 1].item() == pytest.approx(2 / 3)

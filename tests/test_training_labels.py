@@ -32,14 +32,14 @@ def test_a_checkpoint_without_a_rule_says_its_steps_epochs_and_budget(tmp_path):
         "by a rule, NOT shown to have converged")
 
 
-def test_an_older_checkpoint_takes_its_budget_from_the_run(tmp_path):
+def test_an_older_checkpoint_at_its_runs_last_step_is_not_shown_converged(tmp_path):
     # written before train_samples and schedule_steps were recorded
     run = checkpoint(tmp_path / "run", 8000)
     last = checkpoint(run / "snapshots" / "step_008000", 8000)
     early = checkpoint(run / "snapshots" / "step_004000", 4000)
     assert checkpoint_training(str(last)) == (
-        "8000 steps, the last step of its 8000-step budget: convergence not judged by a "
-        "rule, NOT shown to have converged")
+        "8000 steps, the last step of its run (its budget is not recorded): convergence not "
+        "judged by a rule, NOT shown to have converged")
     assert checkpoint_training(str(early)) == "4000 steps: convergence not judged by a rule"
 
 
@@ -103,3 +103,53 @@ def test_pooled_seeds_list_each_checkpoints_label(tmp_path):
     (agg,) = aggregate(list(csv.DictReader(path.open())), pool_seeds=True)
     assert agg.training == "reactvla-state-s0: NOT converged (s0); reactvla-state-s1: " \
                            "converged (s1)"
+
+
+def test_a_table_notes_only_its_own_envs_labels_each_once(tmp_path):
+    path = tmp_path / "r.csv"
+    transfer = [row("diffusion", "ck/Transfer/diffusion-state-s0", s, "LABEL-T")
+                for s in range(2)]
+    pick = [{**row("diffusion", "ck/PickJump/diffusion-state-s0", s, "LABEL-P"),
+             "env_id": "RoboIMI-PickJump-v1"} for s in range(2)]
+    hold_only = [{**row("hold", "", s, ""), "env_id": "RoboIMI-PegSocket-v1"} for s in range(2)]
+    rows_file(path, transfer + pick + hold_only)
+    aggs = leaderboard.load([str(path)])
+    (v1,) = leaderboard.tables_for([a for a in aggs if a.env_id != "RoboIMI-PickJump-v1"],
+                                   "roboimi-v1")
+    notes = [n for n in v1.notes if n.startswith("Training of")]
+    assert len(notes) == 1 and notes[0].endswith(": LABEL-T")  # not PickJump's label
+    (runs,) = leaderboard.tables_for(aggs, "runs")  # a row per (method, env): each label once
+    notes = [n for n in runs.notes if n.startswith("Training of")]
+    assert sorted(n.rsplit(": ", 1)[1] for n in notes) == ["LABEL-P", "LABEL-T"]
+    assert all(" on RoboIMI-" in n for n in notes)  # one method, two envs: each named
+    (pegs,) = leaderboard.tables_for([a for a in aggs if a.env_id == "RoboIMI-PegSocket-v1"],
+                                     "roboimi-v1")
+    assert not any(n.startswith("Training of") for n in pegs.notes)
+
+
+def test_the_reactivity_tables_note_each_checkpoint_once(tmp_path):
+    import subprocess
+    import sys
+
+    path = tmp_path / "r.csv"
+    rows = []
+    for executor, latency in (("sync", ""), ("async", "steps:1"), ("rtc", "steps:1")):
+        rows += [{**row("reactvla", "ck/a", s, "NOT converged (8000 steps)"),
+                  "executor": executor, "latency_model": latency,
+                  "timing_mode": "sync" if executor == "sync" else "simulated"}
+                 for s in range(3)]
+    rows_file(path, rows)
+    done = subprocess.run([sys.executable, "-m", "reactvla_bench", "leaderboard", str(path),
+                           "--table", "reactivity-cells", "--format", "md"],
+                          capture_output=True, text=True)
+    assert done.returncode == 0, done.stderr
+    assert done.stdout.count("Training of ck/a: NOT converged (8000 steps)") == 1
+
+
+def test_pooled_seeds_say_which_have_no_training_record(tmp_path):
+    path = tmp_path / "r.csv"
+    rows_file(path, [row("reactvla", "ck/reactvla-state-s0", 0, "NOT converged (s0)"),
+                     row("reactvla", "ck/reactvla-state-s1", 0, "")])
+    (agg,) = aggregate(list(csv.DictReader(path.open())), pool_seeds=True)
+    assert agg.training == "reactvla-state-s0: NOT converged (s0); reactvla-state-s1: no " \
+                           "training record"

@@ -55,13 +55,15 @@ class Normalizer(nn.Module):
     def widen(self, key: str, margin: float, dims: tuple[int, ...] = ()) -> None:
         """Min-max only: the range of ``key``'s indices ``dims`` (none: every one) grown by
         ``margin`` times its width below and above, so that the fitted extremes map to
-        +-1 / (1 + 2 margin) rather than onto the boundary (a constant dimension, width 0,
-        is left as it is)."""
+        +-1 / (1 + 2 margin) rather than onto the boundary. A dimension the constant rule
+        covers (a range under ``range_eps``) is left as it is: widened past the threshold it
+        would be scaled up by about 1 / range_eps."""
         if self.mode != "min_max":
             raise ValueError("a margin applies to min-max normalisation only")
         low, high = getattr(self, f"{key}_min"), getattr(self, f"{key}_max")
         index = list(dims) if dims else slice(None)
         width = high[index] - low[index]
+        width = torch.where(width < self._eps, torch.zeros_like(width), width)
         low[index] -= margin * width
         high[index] += margin * width
 
