@@ -21,6 +21,9 @@
 #   - gate: sync success on 3000..3099 first; below 20 % the executors are not swept and
 #     leaderboards/dynamic_learned_<task>_gate.md says so (a DP sweep costs hours of CPU);
 #   - POLICIES (default "reactvla diffusion") picks which learned policies train and sweep;
+#   - DP_KWARGS (with DP_TAG, the run folder's suffix) trains and sweeps a Diffusion Policy
+#     ablation instead (issue 32), e.g. DP_TAG=margin DP_KWARGS="action_margin=0.1
+#     action_margin_dims=[7,15]" into ck/dynamic/<task>/diffusion-state-s0-long-margin;
 # Everything resumes: trainings from their checkpoints, runs from their rows. Run from the
 # repository root; TASKS="PickJump" ... & TASKS="PegMoving" ... with OMP_NUM_THREADS=1 uses
 # two cores. Checkpoints go to ck/dynamic/<task>/. The tasks: Pick-Jump (the box jumps before
@@ -31,6 +34,10 @@ set -euo pipefail
 source "$(dirname "$0")/common.sh"  # selected
 steps=${STEPS:-8000}
 dp_budget=${DP_BUDGET:-60000}
+read -ra dp_kwargs <<< "${DP_KWARGS:-}"
+if [ ${#dp_kwargs[@]} -gt 0 ] && [ -z "${DP_TAG:-}" ]; then
+  echo "error: DP_KWARGS needs DP_TAG, the suffix of the ablation's run folder" >&2; exit 2
+fi
 episodes=${EPISODES:-100}
 state=(--env-kwargs obs_mode=state)
 mkdir -p demos/dynamic leaderboards/curves
@@ -42,7 +49,8 @@ for task in ${TASKS:-PickJump Catch PegMoving}; do
   [ -f "demos/dynamic/$task-val.hdf5" ] || reactvla-bench collect --env "$env" --episodes 10 \
     --seed 500 --image-size 96 --out "demos/dynamic/$task-val.hdf5"
   # the training run of a policy on this task
-  run_of() { if [ "$1" = diffusion ]; then echo "ck/dynamic/$task/diffusion-state-s0-long"
+  run_of() { if [ "$1" = diffusion ]; then
+               echo "ck/dynamic/$task/diffusion-state-s0-long${DP_TAG:+-$DP_TAG}"
              else echo "ck/dynamic/$task/$1-state-s0"; fi; }
   for policy in ${POLICIES:-reactvla diffusion}; do
     dir=$(run_of "$policy")
@@ -53,7 +61,8 @@ for task in ${TASKS:-PickJump Catch PegMoving}; do
       python benchmarks/train_until_converged.py --policy diffusion \
         --data "demos/dynamic/$task.hdf5" --val-data "demos/dynamic/$task-val.hdf5" \
         --out "$dir" --config state --env "$env" "${state[@]}" --val-seed 500 \
-        --val-episodes 20 --every 2000 --budget "$dp_budget" --offline-demos 3
+        --val-episodes 20 --every 2000 --budget "$dp_budget" --offline-demos 3 \
+        ${dp_kwargs[@]+--config-kwargs "${dp_kwargs[@]}"}
       continue
     fi
     reactvla-bench train --policy "$policy" --data "demos/dynamic/$task.hdf5" \
