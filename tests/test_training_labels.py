@@ -111,20 +111,19 @@ def test_a_table_notes_only_its_own_envs_labels_each_once(tmp_path):
                 for s in range(2)]
     pick = [{**row("diffusion", "ck/PickJump/diffusion-state-s0", s, "LABEL-P"),
              "env_id": "RoboIMI-PickJump-v1"} for s in range(2)]
-    hold_only = [{**row("hold", "", s, ""), "env_id": "RoboIMI-PegSocket-v1"} for s in range(2)]
+    hold_only = [{**row("hold", "", s, ""), "env_id": "RoboIMI-PegSocket-v0"} for s in range(2)]
     rows_file(path, transfer + pick + hold_only)
     aggs = leaderboard.load([str(path)])
-    (v1,) = leaderboard.tables_for([a for a in aggs if a.env_id != "RoboIMI-PickJump-v1"],
-                                   "roboimi-v1")
+    (v1,) = leaderboard.tables_for(aggs, "roboimi-v1")  # Transfer's table, of every result
     notes = [n for n in v1.notes if n.startswith("Training of")]
     assert len(notes) == 1 and notes[0].endswith(": LABEL-T")  # not PickJump's label
     (runs,) = leaderboard.tables_for(aggs, "runs")  # a row per (method, env): each label once
     notes = [n for n in runs.notes if n.startswith("Training of")]
     assert sorted(n.rsplit(": ", 1)[1] for n in notes) == ["LABEL-P", "LABEL-T"]
     assert all(" on RoboIMI-" in n for n in notes)  # one method, two envs: each named
-    (pegs,) = leaderboard.tables_for([a for a in aggs if a.env_id == "RoboIMI-PegSocket-v1"],
-                                     "roboimi-v1")
-    assert not any(n.startswith("Training of") for n in pegs.notes)
+    (v0,) = leaderboard.tables_for(aggs, "roboimi")  # the hold policy's alone: no note
+    assert [row.name for row in v0.rows] == ["hold"]
+    assert not any(n.startswith("Training of") for n in v0.notes)
 
 
 def test_the_reactivity_tables_note_each_checkpoint_once(tmp_path):
