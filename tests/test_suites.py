@@ -229,7 +229,7 @@ ADDED_SINCE = {"reference", "normalised_return", "steps_to_max_reward", "term_st
                "chunk_horizon", "infeasible_calls", "disturbance", "disturbance_step",
                "hold_steps", "hold_fraction", "effective_rate_hz", "action_age_mean",
                "boundary_jump_mean", "boundary_jump_max", "jerk_rms", "prefix_error_mean",
-               "reaction_steps", "reacted"}
+               "reaction_steps", "reacted", "training"}
 
 
 def test_the_previous_file_has_this_versions_columns_but_the_added_ones():
