@@ -7,6 +7,8 @@ from __future__ import annotations
 import csv
 import json
 
+import pytest
+
 from reactvla_bench import leaderboard
 from reactvla_bench.convergence import checkpoint_training
 from reactvla_bench.results import COLUMNS
@@ -96,13 +98,14 @@ def test_every_table_notes_each_rows_training_the_newest_label_winning(tmp_path)
         assert "NOT converged (new)" in text and "(old)" not in text
 
 
-def test_pooled_seeds_list_each_checkpoints_label(tmp_path):
+@pytest.mark.parametrize("second, said", [("converged (s1)", "converged (s1)"),
+                                           ("", "no training record")])
+def test_pooled_seeds_list_each_checkpoints_label(tmp_path, second, said):
     path = tmp_path / "r.csv"
     rows_file(path, [row("reactvla", "ck/reactvla-state-s0", 0, "NOT converged (s0)"),
-                     row("reactvla", "ck/reactvla-state-s1", 0, "converged (s1)")])
+                     row("reactvla", "ck/reactvla-state-s1", 0, second)])
     (agg,) = aggregate(list(csv.DictReader(path.open())), pool_seeds=True)
-    assert agg.training == "reactvla-state-s0: NOT converged (s0); reactvla-state-s1: " \
-                           "converged (s1)"
+    assert agg.training == f"reactvla-state-s0: NOT converged (s0); reactvla-state-s1: {said}"
 
 
 def test_a_table_notes_only_its_own_envs_labels_each_once(tmp_path):
@@ -144,11 +147,3 @@ def test_the_reactivity_tables_note_each_checkpoint_once(tmp_path):
     assert done.returncode == 0, done.stderr
     assert done.stdout.count("Training of ck/a: NOT converged (8000 steps)") == 1
 
-
-def test_pooled_seeds_say_which_have_no_training_record(tmp_path):
-    path = tmp_path / "r.csv"
-    rows_file(path, [row("reactvla", "ck/reactvla-state-s0", 0, "NOT converged (s0)"),
-                     row("reactvla", "ck/reactvla-state-s1", 0, "")])
-    (agg,) = aggregate(list(csv.DictReader(path.open())), pool_seeds=True)
-    assert agg.training == "reactvla-state-s0: NOT converged (s0); reactvla-state-s1: no " \
-                           "training record"
