@@ -358,10 +358,6 @@ def training_notes(table: Table, aggs: Sequence[Aggregate], by_checkpoint: bool 
     table shows (of its envs only); a row of several envs names each env's label. With
     ``by_checkpoint`` (tables whose rows are not the aggregates' methods: the reactivity
     tables), a note per checkpoint, named by its path. Each note once."""
-    labels: dict[str, dict[str, str]] = {}  # method -> env -> label
-    for agg in aggs:
-        if agg.training:
-            labels.setdefault(agg.method, {})[agg.env_id] = agg.training
     notes: list[str] = []
     if by_checkpoint:
         several = len({a.env_id for a in aggs}) > 1
@@ -369,6 +365,10 @@ def training_notes(table: Table, aggs: Sequence[Aggregate], by_checkpoint: bool 
         notes = [f"Training of {path}" + (f" on {env}" if several else "") + f": {text}"
                  for (path, env), text in named.items()]
     else:
+        labels: dict[str, dict[str, str]] = {}  # method -> env -> label
+        for agg in aggs:
+            if agg.training:
+                labels.setdefault(agg.method, {})[agg.env_id] = agg.training
         for row in table.rows:
             envs = labels.get(row.method, {})
             if len(set(envs.values())) == 1:

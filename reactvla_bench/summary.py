@@ -268,8 +268,10 @@ def training_label(rows: list[Mapping[str, str]]) -> str:
     newest: dict[tuple[str, str], str] = {}
     for row in rows:
         key = (row.get("env_id", ""), row.get("checkpoint", ""))
-        if row.get("training") or key not in newest:
-            newest[key] = row.get("training") or newest.get(key, "")
+        if row.get("training"):
+            newest[key] = row["training"]
+        else:
+            newest.setdefault(key, "")
     if not any(newest.values()):
         return ""
     if len(newest) == 1:
