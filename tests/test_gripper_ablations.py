@@ -164,3 +164,22 @@ def test_a_margin_leaves_a_dimension_under_the_constant_rule_as_it_is():
     after = normalizer.normalize("action", torch.tensor([[9e-5, 3.0]], dtype=torch.float64))
     assert after[0, 0].item() == pytest.approx(before[0, 0].item())
     assert after[0, 1].item() == pytest.approx(2 / 3)
+
+
+def test_range_eps_makes_an_idle_reading_constant_and_a_constant_command_stays_exact():
+    class Idle(Demos):  # state 0 wanders by 4e-4, as RoboIMI's idle arm reads
+        states = torch.tensor([[0.3, 0.0, 0.0, 0.0], [0.3004, 1.0, 1.0, 1.0]])
+
+    reference, wide = model_with(), model_with(range_eps=1e-3)
+    for model in (reference, wide):
+        fit_normalizer(model.normalizer, Idle(), model.normalizer_margins())
+    moved = torch.tensor([[0.31, 0.5, 0.5, 0.5]])
+    assert reference.normalizer.normalize("state", moved)[0, 0] > 40  # scaled by 5e3
+    torch.testing.assert_close(wide.normalizer.normalize("state", moved)[0, 0],
+                               torch.tensor(0.01), atol=1e-6, rtol=0)
+    # whatever the model samples in the constant command's dimension, it sends 5.0
+    sampled = torch.tensor([[[0.0, 1.0, 0.9], [0.5, -1.0, -1.0]]])
+    torch.testing.assert_close(wide.normalizer.unnormalize("action", sampled)[..., 2],
+                               torch.tensor([[5.0, 5.0]]))
+    with pytest.raises(ValueError, match="range_eps"):
+        model_with(range_eps=0.0)

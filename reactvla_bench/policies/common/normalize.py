@@ -1,6 +1,6 @@
 """Min-max normalisation of states and actions to [-1, 1], with the dataset's statistics as
-buffers, so they travel inside the checkpoint, and so does the rule for constant dimensions
-(``range_eps``)."""
+buffers, so they travel inside the checkpoint, and so do the rules for constant dimensions
+(``range_eps``, ``hold_constants``)."""
 
 from __future__ import annotations
 
@@ -15,30 +15,43 @@ RANGE_EPS = 1e-4
 # it): the range clamped at 1e-6, so a constant dimension maps to -1 and any deviation from
 # it is multiplied by 2e6
 LEGACY_RANGE_EPS = 0.0
+# On the way out a constant dimension is its one value (LeRobot's min-max rule,
+# huggingface/lerobot, policies/normalize.py: (x + 1) / 2 * (max - min) + min, exact where
+# max = min): a command the demonstrations never changed is not changed by the model's error
+# either. Diffusion Policy's scale 1 would pass that error on, up to the sample clipping's
+# +-1 (an idle arm's joint targets, RoboIMI's single-arm tasks: docs/plans/reactivity.md).
+# Checkpoints saved before this buffer keep the reference's rule (0: scale 1 on the way out).
+LEGACY_HOLD_CONSTANTS = 0.0
 
 
 class Normalizer(nn.Module):
     """Min-max to [-1, 1] (ReactVLA reference and Diffusion Policy: MIN_MAX for state and
     actions; ACT's mean/std is a config switch of the same module)."""
 
-    def __init__(self, dims: dict[str, int], mode: str = "min_max"):
+    def __init__(self, dims: dict[str, int], mode: str = "min_max",
+                 range_eps: float = RANGE_EPS):
         super().__init__()
         if mode not in ("min_max", "mean_std"):
             raise ValueError(f"normalisation mode must be min_max or mean_std, got {mode!r}")
+        if not (isinstance(range_eps, int | float) and 0 < range_eps < float("inf")):
+            raise ValueError(f"range_eps must be a finite number > 0, got {range_eps!r}")
         self.mode = mode
         for key, dim in dims.items():
             # min/max or mean/std, by mode; the names stay the same so checkpoints are uniform
             self.register_buffer(f"{key}_min", -torch.ones(dim))
             self.register_buffer(f"{key}_max", torch.ones(dim))
-        self.register_buffer("range_eps", torch.tensor(RANGE_EPS, dtype=torch.float64))
-        self._eps = RANGE_EPS  # the buffer's value, read once (not at every call: a GPU sync)
+        self.register_buffer("range_eps", torch.tensor(float(range_eps), dtype=torch.float64))
+        self.register_buffer("hold_constants", torch.tensor(1.0, dtype=torch.float64))
+        # the buffers' values, read once (not at every call: a GPU sync)
+        self._eps, self._hold = float(range_eps), True
 
     def _load_from_state_dict(self, state_dict, prefix, *args, **kwargs):
-        # a checkpoint from before the rule was saved keeps the rule it was trained with
-        key = prefix + "range_eps"
-        state_dict.setdefault(key, torch.tensor(LEGACY_RANGE_EPS, dtype=torch.float64))
+        # a checkpoint from before a rule was saved keeps the rule it was trained with
+        eps, hold = prefix + "range_eps", prefix + "hold_constants"
+        state_dict.setdefault(eps, torch.tensor(LEGACY_RANGE_EPS, dtype=torch.float64))
+        state_dict.setdefault(hold, torch.tensor(LEGACY_HOLD_CONSTANTS, dtype=torch.float64))
         super()._load_from_state_dict(state_dict, prefix, *args, **kwargs)
-        self._eps = float(state_dict[key])
+        self._eps, self._hold = float(state_dict[eps]), bool(float(state_dict[hold]))
 
     def keys(self) -> list[str]:
         return [name[: -len("_min")] for name, _ in self.named_buffers() if name.endswith("_min")]
@@ -71,7 +84,9 @@ class Normalizer(nn.Module):
         getattr(self, f"{key}_min").copy_(low)
         getattr(self, f"{key}_max").copy_(high)
 
-    def _scale(self, key: str):
+    def _scale(self, key: str, out: bool = False):
+        """(centre, scale) of ``key``: x -> (x - centre) / scale on the way in, and its
+        inverse on the way out (``out``), where a held constant dimension has scale 0."""
         first, second = getattr(self, f"{key}_min"), getattr(self, f"{key}_max")
         if self.mode == "min_max":  # x in [low, high] -> [-1, 1]
             eps = self._eps
@@ -81,6 +96,8 @@ class Normalizer(nn.Module):
             width = second - first
             constant = width < eps  # scale 1, the value maps to 0 (RANGE_EPS)
             span = torch.where(constant, torch.ones_like(width), width / 2.0)
+            if out and self._hold:  # the one value, whatever the model says (LeRobot's)
+                span = torch.where(constant, torch.zeros_like(width), span)
             return torch.where(constant, first, first + span), span
         return first, torch.clamp(second, min=1e-2)  # ACT clips std at 1e-2 (act/utils.py)
 
@@ -89,7 +106,7 @@ class Normalizer(nn.Module):
         return (x - centre) / scale
 
     def unnormalize(self, key: str, x: torch.Tensor) -> torch.Tensor:
-        centre, scale = self._scale(key)
+        centre, scale = self._scale(key, out=True)
         return x * scale + centre
 
 

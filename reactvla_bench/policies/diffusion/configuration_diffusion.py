@@ -10,6 +10,7 @@ from dataclasses import dataclass, replace
 from typing import Any
 
 from ..common.config import TrainedPolicyConfig, pick_preset
+from ..common.normalize import RANGE_EPS
 
 SAMPLERS = ("ddpm", "ddim")
 
@@ -63,6 +64,13 @@ class DiffusionConfig(TrainedPolicyConfig):
     # min-max normalisation (indices action_margin_dims; none named: every one), so that the
     # data's extremes map to +-1 / (1 + 2 margin), inside the clipping
     state_drop: tuple[int, ...] = ()
+    # a range below range_eps makes a dimension constant for the normaliser (scale 1 on the
+    # way in, its one value on the way out: common/normalize.py); the reference's 1e-4
+    # (diffusion_policy/model/common/normalizer.py, range_eps) by default. RoboIMI's idle arm
+    # reads joint angles that wander by up to 4e-4 rad over the demos: above 1e-4 they are
+    # scaled by up to 1e4, and the model's own small errors in closed loop put them far
+    # outside [-1, 1] (docs/plans/reactivity.md, "Why Diffusion Policy never succeeded")
+    range_eps: float = RANGE_EPS
     state_noise: float = 0.0
     state_noise_dims: tuple[int, ...] = ()
     action_margin: float = 0.0
@@ -97,6 +105,8 @@ class DiffusionConfig(TrainedPolicyConfig):
              "state_noise needs the state indices it applies to (state_noise_dims)"),
             (_finite_at_least_0(self.action_margin),
              f"action_margin must be a finite number >= 0, got {self.action_margin!r}"),
+            (_finite_at_least_0(self.range_eps) and self.range_eps > 0,
+             f"range_eps must be a finite number > 0, got {self.range_eps!r}"),
         ]
 
     @property

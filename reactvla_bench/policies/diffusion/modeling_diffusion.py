@@ -73,7 +73,7 @@ class DiffusionPolicyModel(nn.Module):
         dims = {"state": config.state_dim, "action": config.action_dim}
         if config.use_env_state:
             dims["env_state"] = config.env_state_dim
-        self.normalizer = Normalizer(dims)
+        self.normalizer = Normalizer(dims, range_eps=config.range_eps)
 
     def normalizer_margins(self) -> dict[str, tuple[float, tuple[int, ...]]]:
         """The action range's margin (``DiffusionConfig.action_margin``), for the training
