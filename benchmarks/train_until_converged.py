@@ -3,7 +3,8 @@ interruptions and machines.
 
     python benchmarks/train_until_converged.py --policy diffusion \\
         --data demos/dynamic/PickJump.hdf5 --val-data demos/dynamic/PickJump-val.hdf5 \\
-        --out ck/dynamic/PickJump/diffusion-state-s0-long --config state \\
+        --out ck/dynamic/PickJump/diffusion-state-s0-eps --config state \\
+        --config-kwargs range_eps=0.001 \\
         --env RoboIMI-PickJump-v1 --env-kwargs obs_mode=state --val-seed 500 \\
         --every 2000 --budget 60000
 

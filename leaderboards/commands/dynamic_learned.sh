@@ -17,13 +17,17 @@
 #     (benchmarks/train_until_converged.py: a snapshot every 2000 steps on a cosine schedule
 #     of DP_BUDGET = 60000, each scored by 20 validation rollouts, the validation loss and
 #     the offline error of DDIM-10 against DDPM-100 on 3 validation demos), into
-#     ck/dynamic/<task>/diffusion-state-s0-long;
+#     ck/dynamic/<task>/diffusion-state-s0-eps, with range_eps=0.001: at the reference's
+#     1e-4 the idle arm's readings, which wander by up to 4e-4 rad, are scaled by up to 1e4
+#     and the policy fails every rollout (docs/plans/reactivity.md, "Why Diffusion Policy
+#     never succeeded"; that run's curve: leaderboards/curves/dynamic_PickJump_diffusion_*);
 #   - gate: sync success on 3000..3099 first; below 20 % the executors are not swept and
 #     leaderboards/dynamic_learned_<task>_gate.md says so (a DP sweep costs hours of CPU);
 #   - POLICIES (default "reactvla diffusion") picks which learned policies train and sweep;
 #   - DP_KWARGS (with DP_TAG, the run folder's suffix) trains and sweeps a Diffusion Policy
-#     ablation instead (issue 32), e.g. DP_TAG=margin DP_KWARGS="action_margin=0.1
-#     action_margin_dims=[7,15]" into ck/dynamic/<task>/diffusion-state-s0-long-margin;
+#     ablation instead (issue 32), its settings added to range_eps, e.g. DP_TAG=margin
+#     DP_KWARGS="action_margin=0.1 action_margin_dims=[7,15]" into
+#     ck/dynamic/<task>/diffusion-state-s0-eps-margin;
 # Everything resumes: trainings from their checkpoints, runs from their rows. Run from the
 # repository root; TASKS="PickJump" ... & TASKS="PegMoving" ... with OMP_NUM_THREADS=1 uses
 # two cores. Checkpoints go to ck/dynamic/<task>/. The tasks: Pick-Jump (the box jumps before
@@ -50,7 +54,7 @@ for task in ${TASKS:-PickJump Catch PegMoving}; do
     --seed 500 --image-size 96 --out "demos/dynamic/$task-val.hdf5"
   # the training run of a policy on this task
   run_of() { if [ "$1" = diffusion ]; then
-               echo "ck/dynamic/$task/diffusion-state-s0-long${DP_TAG:+-$DP_TAG}"
+               echo "ck/dynamic/$task/diffusion-state-s0-eps${DP_TAG:+-$DP_TAG}"
              else echo "ck/dynamic/$task/$1-state-s0"; fi; }
   for policy in ${POLICIES:-reactvla diffusion}; do
     dir=$(run_of "$policy")
@@ -62,7 +66,7 @@ for task in ${TASKS:-PickJump Catch PegMoving}; do
         --data "demos/dynamic/$task.hdf5" --val-data "demos/dynamic/$task-val.hdf5" \
         --out "$dir" --config state --env "$env" "${state[@]}" --val-seed 500 \
         --val-episodes 20 --every 2000 --budget "$dp_budget" --offline-demos 3 \
-        ${dp_kwargs[@]+--config-kwargs "${dp_kwargs[@]}"}
+        --config-kwargs range_eps=0.001 ${dp_kwargs[@]+"${dp_kwargs[@]}"}
       continue
     fi
     reactvla-bench train --policy "$policy" --data "demos/dynamic/$task.hdf5" \
