@@ -5,10 +5,9 @@ rules of older checkpoints, which keep the ones they were trained with."""
 
 from __future__ import annotations
 
+import pytest
 import torch
 from safetensors.torch import load_file, save_file
-
-import pytest
 
 from reactvla_bench.policies.common.normalize import RANGE_EPS, Normalizer
 
