@@ -106,6 +106,10 @@ def main() -> int:
     parser.add_argument("--batch-size", type=int, default=None,
                         help="of training (default: the configuration's)")
     parser.add_argument("--workers", type=int, default=1, help="of the rollouts")
+    parser.add_argument("--batch-episodes", type=int, default=1,
+                        help="rollouts each worker plays at once (run --batch-episodes; "
+                             "keep one value for the whole of a run: its curve compares "
+                             "snapshots)")
     parser.add_argument("--max-steps", type=int, default=None,
                         help="of each rollout (default: the env's step limit)")
     parser.add_argument("--judge-only", action="store_true",
@@ -113,9 +117,11 @@ def main() -> int:
     args = parser.parse_args()
     if args.every < 1 or args.budget < args.every or args.budget % args.every:
         raise SystemExit("error: --budget must be a whole multiple of --every (>= 1)")
-    if args.workers < 1 or (args.batch_size is not None and args.batch_size < 1) or (
+    if args.workers < 1 or args.batch_episodes < 1 or (
+            args.batch_size is not None and args.batch_size < 1) or (
             args.max_steps is not None and args.max_steps < 1):
-        raise SystemExit("error: --workers, --batch-size and --max-steps must be >= 1")
+        raise SystemExit("error: --workers, --batch-episodes, --batch-size and --max-steps "
+                         "must be >= 1")
     for path in [*args.data, *args.val_data]:
         if not Path(path).is_file():
             raise SystemExit(f"error: demonstration file {path!r} does not exist")
@@ -173,7 +179,7 @@ def main() -> int:
                 policy=args.policy, env_id=args.env, out=str(run / "convergence_rollouts.csv"),
                 checkpoint=str(snapshot), episodes=args.val_episodes, seed=args.val_seed,
                 env_kwargs=env_kwargs, workers=args.workers, device=args.device,
-                max_steps=args.max_steps))
+                max_steps=args.max_steps, batch_episodes=args.batch_episodes))
             if report.interrupted or report.missing:
                 print(f"error: the rollouts of {snapshot} did not finish; run again to "
                       "resume them", file=sys.stderr)

@@ -190,7 +190,7 @@ def config_from(args: argparse.Namespace, env_id: str, timing) -> RunConfig:
             video_dir=args.video, rerun_dir=args.record_rerun,
             record_episodes=args.record_episodes, retry_errors=args.retry_errors,
             shared_policy=args.shared_policy, batch_wait_ms=args.batch_wait_ms,
-            backend=args.backend, ray_address=args.ray_address,
+            batch_episodes=args.batch_episodes, backend=args.backend, ray_address=args.ray_address,
             replay_stale=args.replay_stale, episode_timeout=args.episode_timeout,
             disturbance=args.disturbance,
         )
@@ -821,6 +821,11 @@ def add_run_options(run: argparse.ArgumentParser) -> None:
     run.add_argument("--batch-wait-ms", type=float, default=10.0,
                      help="--shared-policy: how long a request waits for others to join its "
                           "batch (it goes sooner once every worker has asked)")
+    run.add_argument("--batch-episodes", type=int, default=1, metavar="N",
+                     help="episodes each worker plays at once, their policy calls that come "
+                          "together answered by one forward pass (a learned policy; rows as "
+                          "those of --policy-kwargs batch_rows=N; fixed delays or sync "
+                          "timing only)")
     run.add_argument("--out", default="results.csv", help="result CSV (resumed if present)")
     run.add_argument("--device", default="cpu", help="device for the policy (cpu, cuda, ...)")
     run.add_argument("--max-steps", type=int, default=None,

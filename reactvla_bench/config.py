@@ -48,6 +48,8 @@ class RunConfig:
     # load the policy once, behind a batching server in this process, for all the workers
     shared_policy: bool = False
     batch_wait_ms: float = 10.0  # shared_policy: how long a request waits for its batch
+    # episodes each worker plays at once, their policy calls batched (lockstep.py)
+    batch_episodes: int = 1
     retry_errors: bool = False  # play again the episodes whose newest row holds an error
     replay_stale: bool = False  # play again the episodes written by another version
     # wall-clock seconds an episode may take before its worker is stopped and the episode
@@ -58,7 +60,7 @@ class RunConfig:
     disturbance: str | None = None
 
     def __post_init__(self):
-        for name in ("episodes", "workers", "max_steps"):
+        for name in ("episodes", "workers", "max_steps", "batch_episodes"):
             value = getattr(self, name)
             if value is not None and (not isinstance(value, int) or isinstance(value, bool)
                                       or value < 1):

@@ -117,6 +117,10 @@ def evaluate(config: RunConfig, on_row: Callable[[dict[str, Any]], None] | None 
             on_plan(status)
 
     if pending:
+        if config.batch_episodes > 1:  # one line now, before a worker starts
+            from .lockstep import check_lockstep
+
+            check_lockstep(config, pending)
         results.prepare()  # a file that cannot be written fails now, not after an episode
     played, interrupted = 0, False
     try:

@@ -184,14 +184,33 @@ def _worker(plan: Plan, tasks: mp.Queue, results: Any, worker_id: int,
         # imports torch. One worker keeps the libraries' own defaults.
         os.environ.setdefault("OMP_NUM_THREADS", str(max(1, (os.cpu_count() or 1)
                                                          // plan.config.workers)))
+    slots = None
     try:
         player = Player(plan)
+        if plan.config.batch_episodes > 1:  # several episodes at once (lockstep.py)
+            from .lockstep import slot_players
+
+            slots = slot_players(player, plan.config.batch_episodes)
     except BaseException as error:  # noqa: BLE001 - SystemExit too; Ctrl-C is ignored here
         results.send(("fatal", worker_id, _failure(error)))
         return
     results.send(("ready", worker_id, None))
     try:
-        while (episode := tasks.get()) is not None:
+        if slots is not None:
+            from .lockstep import play_lockstep
+
+            sending = threading.Lock()
+
+            def send(tag: int, row: dict[str, Any]) -> None:
+                with sending:
+                    results.send(("row", worker_id, (tag, row)))
+
+            play_lockstep(slots, tasks.get, send,
+                          lambda episode, error: crash_row(plan, episode, error))
+            return
+        # each task is (tag, episode), its row sent back as (tag, row)
+        while (item := tasks.get()) is not None:
+            tag, episode = item
             try:
                 row = player.play(episode)
             except KeyboardInterrupt:  # raised by the policy itself: the worker ends
@@ -199,7 +218,7 @@ def _worker(plan: Plan, tasks: mp.Queue, results: Any, worker_id: int,
             except BaseException as error:  # noqa: BLE001 - a harness fault: this episode
                 row = crash_row(plan, episode, f"the worker failed: {type(error).__name__}: "
                                                f"{error}")
-            results.send(("row", worker_id, row))
+            results.send(("row", worker_id, (tag, row)))
     finally:
         player.close()
         results.send(("exit", worker_id, None))
@@ -271,17 +290,22 @@ def timeout_error(limit_s: float) -> str:
 
 def _play_in_workers(plan: Plan, episodes: list[Episode],
                      on_ready: Callable[[], None]) -> Iterator[dict[str, Any]]:
-    """The pool: this process hands each worker one episode at a time, so it always knows
-    what a worker is playing, and since when. A worker that dies, or whose episode outlives
-    its time limit (it is killed, with its process group), gets a crash row for that
-    episode and a successor for the episodes still to play. The episodes of a sequence all
-    go to the worker that took its first, in order."""
+    """The pool: this process hands each worker one episode at a time (``--batch-episodes
+    N``: up to N), so it always knows what a worker is playing, and since when. A worker
+    that dies gets a crash row for each episode it was playing and a successor for the
+    episodes still to play; one whose episode outlives its time limit is killed (with its
+    process group), that episode's row says so, and the episodes it was playing beside it
+    are played again. The episodes of a sequence all go to the worker that took its
+    first, in order."""
     context = _context()
     pending = deque(episodes)
     workers: dict[int, tuple[Any, Any, Any]] = {}  # id -> (process, task queue, its pipe)
     queues: list[Any] = []
-    in_flight: dict[int, Episode] = {}
-    deadlines: dict[int, tuple[float, float]] = {}  # id -> (time.monotonic() due, limit s)
+    capacity = plan.config.batch_episodes  # episodes a worker plays at once
+    in_flight: dict[int, dict[int, Episode]] = {}  # id -> {tag: episode}
+    # (id, tag) -> (time.monotonic() due, limit s)
+    deadlines: dict[tuple[int, int], tuple[float, float]] = {}
+    tags = iter(range(1 << 62))
     ready: set[int] = set()
     announced = False
     early_deaths = 0
@@ -303,31 +327,42 @@ def _play_in_workers(plan: Plan, episodes: list[Episode],
 
     def dispatch(worker_id: int) -> None:
         tasks = workers[worker_id][1]
-        episode = take_next(pending, owner, worker_id, workers)
-        if episode is not None:
-            in_flight[worker_id] = episode
+        playing = in_flight.setdefault(worker_id, {})
+        while len(playing) < capacity:
+            episode = take_next(pending, owner, worker_id, workers)
+            if episode is None:
+                if not playing:  # nothing left, or only other workers' sequences: it
+                    tasks.put(None)  # closes and says goodbye
+                return
+            tag = next(tags)
+            playing[tag] = episode
             limit = plan.config.episode_time_limit(episode.step_limit)
             if limit is not None:
-                deadlines[worker_id] = (time.monotonic() + limit, limit)
-            tasks.put(episode)
-        else:  # nothing left, or only other workers' sequences: it closes and says goodbye
-            tasks.put(None)
+                deadlines[worker_id, tag] = (time.monotonic() + limit, limit)
+            tasks.put((tag, episode))
 
-    def bury(worker: int, why: str = "") -> Iterator[dict[str, Any]]:
+    def bury(worker: int, why: str = "", culprit: int | None = None
+             ) -> Iterator[dict[str, Any]]:
         """A worker gone without saying goodbye, or stopped here (``why``: its episode's
         error): its process group killed, a crash row for what it was playing (and the rest
-        of that sequence), and a successor while episodes remain."""
+        of that sequence), and a successor while episodes remain. ``culprit``: the tag of
+        the one episode at fault (its time limit); the others it was playing are played
+        again."""
         nonlocal early_deaths
         process, _, reader = workers.pop(worker)
-        deadlines.pop(worker, None)
         _stop(process)
         reader.close()
-        episode = in_flight.pop(worker, None)
-        if episode is not None:
+        playing = in_flight.pop(worker, {})
+        for tag in playing:
+            deadlines.pop((worker, tag), None)
+        if culprit is not None:  # the others did nothing wrong: at the front of the queue
+            pending.extendleft(reversed([e for t, e in playing.items() if t != culprit]))
+            playing = {culprit: playing[culprit]} if culprit in playing else {}
+        for episode in playing.values():
             yield crash_row(plan, episode, why or f"worker process died (exit code "
                                                   f"{process.exitcode})")
             yield from drop_sequence(plan, episode, pending, "its worker")
-        elif worker not in ready:
+        if not playing and culprit is None and worker not in ready:
             early_deaths += 1
             if early_deaths >= MAX_EARLY_DEATHS:
                 raise SetupError(f"worker processes die before they are ready "
@@ -367,11 +402,12 @@ def _play_in_workers(plan: Plan, episodes: list[Episode],
                         announced = True
                     dispatch(worker)
                 elif kind == "row":
-                    in_flight.pop(worker, None)
-                    deadlines.pop(worker, None)
-                    yield payload
+                    tag, row = payload
+                    in_flight.get(worker, {}).pop(tag, None)
+                    deadlines.pop((worker, tag), None)
+                    yield row
                     dispatch(worker)
-                elif kind == "exit" and worker in in_flight:  # the policy ended the worker
+                elif kind == "exit" and in_flight.get(worker):  # the policy ended the worker
                     yield from bury(worker, "the worker ended in the middle of the episode")
                 elif kind == "exit":
                     process, _, reader = workers.pop(worker)
@@ -379,9 +415,9 @@ def _play_in_workers(plan: Plan, episodes: list[Episode],
                     reader.close()
             # after the rows that came in time: the episodes that did not
             now = time.monotonic()
-            for worker, (due, limit) in list(deadlines.items()):
+            for (worker, tag), (due, limit) in list(deadlines.items()):
                 if now >= due and worker in workers:
-                    yield from bury(worker, timeout_error(limit))
+                    yield from bury(worker, timeout_error(limit), culprit=tag)
     finally:
         for process, _, reader in workers.values():
             _stop(process)
@@ -427,6 +463,9 @@ def play(plan: Plan, episodes: list[Episode],
     if not episodes:
         on_ready()
         return
+    if plan.config.batch_episodes > 1 and registered_here(plan):
+        raise SetupError(f"--batch-episodes: policy {plan.config.policy!r} is registered in "
+                         "this process, where episodes play one at a time")
     if plan.config.shared_policy and plan.policy_server is None:
         from .serving.shared import shared_policy
 

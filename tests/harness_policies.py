@@ -250,3 +250,42 @@ class ParsingPolicy(HoldPolicy):
         parser = argparse.ArgumentParser(prog="parsing-policy")
         parser.add_argument("--temperature", type=float, default=1.0)
         self.options = parser.parse_args(argv.split())
+
+
+def _learned_with_a_fault(fault_in: str):
+    """A tiny ReactVLA (a checkpoint folder) that, in the episode of seed ``seed``, raises
+    (``raise``: its observation is malformed, in the batched pass) or blocks for ever
+    (``block``: in its reset, on the slot's own thread): what ``--batch-episodes`` must
+    keep to that one episode."""
+    from reactvla_bench.policies.reactvla.policy import ReactVLAPolicy
+
+    class Learned(ReactVLAPolicy):
+        def __init__(self, checkpoint=None, seed: int = 1, **kwargs):
+            super().__init__(checkpoint, **kwargs)
+            self.fault_seed, self.armed = seed, False
+
+        def fork_state(self):
+            self.armed = False
+
+        def reset(self, task):
+            super().reset(task)
+            self.armed = task.seed == self.fault_seed
+            if self.armed and fault_in == "block":
+                import threading
+
+                threading.Event().wait()
+
+        def batch(self, obs):
+            if self.armed and fault_in == "raise":
+                raise ValueError("a malformed observation")
+            return super().batch(obs)
+
+    return Learned
+
+
+def RaisingLearned(checkpoint=None, **kwargs):
+    return _learned_with_a_fault("raise")(checkpoint, **kwargs)
+
+
+def BlockingLearned(checkpoint=None, **kwargs):
+    return _learned_with_a_fault("block")(checkpoint, **kwargs)

@@ -24,6 +24,11 @@
 #   - gate: sync success on 3000..3099 first; below 20 % the executors are not swept and
 #     leaderboards/dynamic_learned_<task>_gate.md says so (a DP sweep costs hours of CPU);
 #   - POLICIES (default "reactvla diffusion") picks which learned policies train and sweep;
+#   - BATCH (default 1): the learned policies' episodes played at once (run --batch-episodes,
+#     several times faster on a CPU: benchmarks/batch_episodes.py), in their sweeps and in
+#     Diffusion Policy's validation rollouts; each row is that of the episode alone with
+#     batch_rows=BATCH (a different rounding of the same policy: its rows pair and compare
+#     as any other's);
 #   - DP_KWARGS (with DP_TAG, the run folder's suffix) trains and sweeps a Diffusion Policy
 #     ablation instead (issue 32), its settings added to range_eps, e.g. DP_TAG=margin
 #     DP_KWARGS="action_margin=0.1 action_margin_dims=[7,15]" into
@@ -66,6 +71,7 @@ for task in ${TASKS:-PickJump Catch PegMoving}; do
         --data "demos/dynamic/$task.hdf5" --val-data "demos/dynamic/$task-val.hdf5" \
         --out "$dir" --config state --env "$env" "${state[@]}" --val-seed 500 \
         --val-episodes 20 --every 2000 --budget "$dp_budget" --offline-demos 3 \
+        --batch-episodes "${BATCH:-1}" \
         --config-kwargs range_eps=0.001 ${dp_kwargs[@]+"${dp_kwargs[@]}"}
       continue
     fi
@@ -91,7 +97,7 @@ for task in ${TASKS:-PickJump Catch PegMoving}; do
     local policy=$1 checkpoint=$2 horizon=$3 rate
     shift 3
     reactvla-bench sweep --policy "$policy" --checkpoint "$checkpoint" --policy-kwargs "$@" \
-      --chunk-horizon "$horizon" --executor sync "${sweep[@]}"
+      --chunk-horizon "$horizon" --executor sync "${sweep[@]}" --batch-episodes "${BATCH:-1}"
     rate=$(python - "$out" "$policy" "$checkpoint" "$@" <<'PY'
 import csv, json, sys
 path, policy, checkpoint, *pairs = sys.argv[1:]
@@ -107,7 +113,7 @@ PY
       verdict "- $policy $*: $rate, swept"
       reactvla-bench sweep --policy "$policy" --checkpoint "$checkpoint" \
         --policy-kwargs "$@" --chunk-horizon "$horizon" --executor sync async rtc hard \
-        "${sweep[@]}"
+        "${sweep[@]}" --batch-episodes "${BATCH:-1}"
     else
       verdict "- $policy $*: $rate (< 20), not swept: uninformative"
     fi

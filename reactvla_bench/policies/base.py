@@ -89,6 +89,12 @@ TRAITS: dict[str, tuple[Any, str]] = {
                           "pass: the chunk its own infer would give, or the exception that "
                           "request alone raised (a row fails alone; raising fails them "
                           "all); default: each session's infer in turn (infer_each)"),
+    "infer_guided_batch": (None, "infer_guided_batch(requests): infer_batch for guided "
+                                 "inference: [(session, obs, Guide)] triples (a Guide holds "
+                                 "infer_guided's prefix, weights, max_guidance and guidance), "
+                                 "one entry a request, in one forward pass per guidance "
+                                 "setting; default: each session's infer_guided in turn "
+                                 "(guided_each)"),
     "last_batch_size": (None, "a served policy: how many requests shared the server's "
                               "forward pass of the last infer"),
     "last_queue_s": (None, "a served policy: how long the last infer waited on the server "
@@ -107,6 +113,31 @@ def infer_each(requests: Sequence[tuple[Any, dict]]) -> list:
     for session, obs in requests:
         try:
             rows.append(session.infer(obs))
+        except KeyboardInterrupt:
+            raise
+        except BaseException as error:  # noqa: BLE001 - this request's fault, told to it alone
+            rows.append(error)
+    return rows
+
+
+@dataclass(frozen=True)
+class Guide:
+    """What one guided request asks besides its observation: ``infer_guided``'s arguments."""
+
+    prefix: np.ndarray
+    weights: np.ndarray
+    max_guidance: float
+    guidance: str = "capped"
+
+
+def guided_each(requests: Sequence[tuple[Any, dict, Guide]]) -> list:
+    """``infer_guided_batch``'s default: each (session, obs, guide) by the session's own
+    ``infer_guided``, its row the chunk or the exception that call raised."""
+    rows: list = []
+    for session, obs, guide in requests:
+        try:
+            rows.append(session.infer_guided(obs, guide.prefix, guide.weights,
+                                             guide.max_guidance, guide.guidance))
         except KeyboardInterrupt:
             raise
         except BaseException as error:  # noqa: BLE001 - this request's fault, told to it alone
@@ -138,6 +169,7 @@ class PolicyTraits:
     infer_samples: Callable[..., Any] | None = None  # bidirectional decoding's n samples
     fork: Callable[[], Any] | None = None  # None: a batched server builds a copy per client
     infer_batch: Callable[[Sequence[tuple[Any, dict]]], list] = infer_each
+    infer_guided_batch: Callable[[Sequence[tuple[Any, dict, Guide]]], list] = guided_each
     batched: bool = False  # whether last_batch_size and last_queue_s follow each infer
 
 
@@ -163,6 +195,7 @@ def traits_of(policy: Any) -> PolicyTraits:
     samples = trait("infer_samples")
     fork = trait("fork")
     batch = trait("infer_batch")
+    guided_batch = trait("infer_guided_batch")
     return PolicyTraits(
         required_obs=keys,
         env_kwargs=dict(trait("env_kwargs") or {}),
@@ -177,6 +210,7 @@ def traits_of(policy: Any) -> PolicyTraits:
         infer_samples=samples if callable(samples) else None,
         fork=fork if callable(fork) else None,
         infer_batch=batch if callable(batch) else infer_each,
+        infer_guided_batch=guided_batch if callable(guided_batch) else guided_each,
         batched=hasattr(policy, "last_batch_size"),
     )
 

@@ -27,6 +27,8 @@ from typing import Any
 
 import numpy as np
 
+POKE = object()  # Batcher.poke's message: count the clients again
+
 InferBatch = Callable[[Sequence[tuple[Any, dict]]], list]
 
 
@@ -78,6 +80,11 @@ class Batcher:
             raise error
         return Answer(request.action, request.compute_s, request.queue_s, request.batch_size)
 
+    def poke(self) -> None:
+        """Have a batch that is waiting for more requests count its clients again (one
+        has left: its pass need not wait for it)."""
+        self._queue.put(POKE)
+
     def close(self) -> None:
         self._queue.put(None)
         self._thread.join(timeout=10)
@@ -90,6 +97,8 @@ class Batcher:
             first = self._queue.get()
             if first is None:
                 return
+            if first is POKE:
+                continue
             batch = [first]
             deadline = first.arrived + self.max_wait_s
             stop = False
@@ -102,7 +111,8 @@ class Batcher:
                 if request is None:
                     stop = True
                     break
-                batch.append(request)
+                if request is not POKE:
+                    batch.append(request)
             self._run(batch)
             if stop:
                 return

@@ -18,7 +18,8 @@ import numpy as np
 import torch
 import torch.nn.functional as F
 
-from ..base import TaskSpec, row_answer
+from ..base import Guide, TaskSpec, row_answer
+from .guidance import check_guidance, guidance_target
 
 
 class CheckpointPolicy:
@@ -89,6 +90,14 @@ class CheckpointPolicy:
         go on in the pass (a server never runs a request twice, so a neighbour's bad
         observation must not fail a good one). A pass that fails raises, every session left
         as it was (history, noise)."""
+        return self.one_pass(requests, lambda batch, generators, passed:
+                             self.generate(batch, generators))
+
+    def one_pass(self, requests: Sequence[tuple[CheckpointPolicy, dict]],
+                 run: Callable[[dict, list, list[int]], torch.Tensor]) -> list:
+        """``infer_batch``'s pass with ``run(batch, generators, passed)`` for the model's
+        output (``passed``: the indices of the requests in the batch, in order; the batch
+        and the generators padded to ``batch_rows``' pass, the padding last)."""
         sessions = [session for session, _ in requests]
         if any(session.model is not self.model for session in sessions):
             raise ValueError("infer_batch needs sessions forked from this policy")
@@ -113,7 +122,7 @@ class CheckpointPolicy:
                 batch, generators = pad_rows(batch, generators,
                                              pass_rows(self.batch_rows, len(passed)),
                                              self.device)
-            output = self.generate(batch, generators)
+            output = run(batch, generators, passed)
         except Exception:
             for i, before in zip(passed, saved, strict=True):
                 sessions[i].restore_episode_state(before)
@@ -240,6 +249,68 @@ class CheckpointPolicy:
             else:
                 batch[key] = torch.stack([s[key] for s in steps], 1)
         return batch
+
+
+class GuidedSampling:
+    """Real-time chunking's guided inference for a ``CheckpointPolicy`` that generates by
+    flow or diffusion: ``infer_guided`` is a pass of one through ``infer_guided_batch``,
+    which answers several sessions' guided requests in one pass per guidance setting, as
+    ``infer_batch`` does (the same noise, rows prepared on their own, a row's fault its own).
+    A subclass writes ``generate_guided`` (batch, generators, the normalised target and
+    weights, max_guidance, guidance -> the model's (B, ...) output) and sets
+    ``guide_offset``, the index of the horizon the prefix starts at."""
+
+    guide_offset = 0
+
+    def generate_guided(self, batch: dict, generators: Sequence[torch.Generator],
+                        target: torch.Tensor, mask: torch.Tensor, max_guidance: float,
+                        guidance: str) -> torch.Tensor:
+        raise NotImplementedError
+
+    def infer_guided(self, obs: dict, prefix: np.ndarray, weights: np.ndarray,
+                     max_guidance: float, guidance: str = "capped") -> np.ndarray:
+        """A chunk guided towards ``prefix`` (env actions for the steps from this
+        observation on) under ``weights``: real-time chunking (executors/rtc.py), with
+        ``guidance`` ``capped`` or ``pigdm`` (policies/common/guidance.py). As long as
+        ``infer``'s chunk."""
+        return row_answer(self.infer_guided_batch(
+            [(self, obs, Guide(prefix, weights, max_guidance, guidance))])[0])
+
+    @torch.no_grad()  # not inference_mode: the guidance differentiates through the network
+    def infer_guided_batch(self, requests: Sequence[tuple[Any, dict, Guide]]) -> list:
+        """``infer_batch`` for guided requests, (session, observation, ``Guide``) triples:
+        one pass for the requests of each (max_guidance, guidance), each row guided towards
+        its own prefix; a request whose guide is malformed fails alone."""
+        rows: list = [None] * len(requests)
+        groups: dict[tuple[float, str], list[int]] = {}
+        targets: dict[int, tuple[torch.Tensor, torch.Tensor]] = {}
+        for i, (_, _, guide) in enumerate(requests):
+            try:
+                check_guidance(guide.guidance)
+                targets[i] = guidance_target(self.model.normalizer.normalize, guide.prefix,
+                                             guide.weights, self.config.horizon,
+                                             self.guide_offset, self.device)
+                key = (float(guide.max_guidance), guide.guidance)
+            except Exception as error:  # noqa: BLE001 - this request's guide, its own fault
+                rows[i] = error
+                continue
+            groups.setdefault(key, []).append(i)
+        for (max_guidance, guidance), members in groups.items():
+            def run(batch, generators, passed, members=members, max_guidance=max_guidance,
+                    guidance=guidance):
+                chosen = [targets[members[j]] for j in passed]
+                target = torch.cat([t for t, _ in chosen])
+                mask = torch.cat([m for _, m in chosen])
+                extra = len(generators) - len(passed)  # batch_rows' padding
+                if extra:
+                    target, mask = fill_rows(target, extra), fill_rows(mask, extra)
+                return self.generate_guided(batch, generators, target, mask, max_guidance,
+                                            guidance)
+
+            answers = self.one_pass([(requests[i][0], requests[i][1]) for i in members], run)
+            for i, answer in zip(members, answers, strict=True):
+                rows[i] = answer
+        return rows
 
 
 PASS_ROWS_MULTIPLE = 4

@@ -9,9 +9,9 @@ from __future__ import annotations
 import numpy as np
 import torch
 
-from ..common.guidance import check_guidance, guidance_target, sample_diffusion_guided
+from ..common.guidance import sample_diffusion_guided
 from ..common.noise import normal
-from ..common.policy import CheckpointPolicy, fill_rows
+from ..common.policy import CheckpointPolicy, GuidedSampling, fill_rows
 
 # infer_samples' helpers, shared with ReactVLA's (no policy-specific code in them)
 from ..reactvla.policy import WEAK_FIELDS, load_weak, sample_batch, sample_count, sampling_model
@@ -19,7 +19,7 @@ from .checkpoint import load_checkpoint
 from .configuration_diffusion import SAMPLERS
 
 
-class DiffusionPolicy(CheckpointPolicy):
+class DiffusionPolicy(GuidedSampling, CheckpointPolicy):
     name = "diffusion"
     loader = staticmethod(load_checkpoint)
 
@@ -55,34 +55,30 @@ class DiffusionPolicy(CheckpointPolicy):
         start = self.config.n_obs - 1  # the newest observation's step
         return row[start: start + self.n_action_steps].float().cpu().numpy()
 
-    @torch.no_grad()  # not inference_mode: the guidance differentiates through the network
-    def infer_guided(self, obs: dict, prefix: np.ndarray, weights: np.ndarray,
-                     max_guidance: float, guidance: str = "capped") -> np.ndarray:
-        """A sequence guided towards ``prefix`` (env actions for the steps from this
-        observation on, index n_obs - 1 of the horizon) under ``weights``: real-time
-        chunking (executors/rtc.py), with ``guidance`` ``capped`` (each step's coefficient
-        min(1, L w), L the step's flow-time length) or ``pigdm`` (L w; ``generate``'s
-        guidance); policies/common/guidance.py ``sample_diffusion_guided``. As long as
-        ``infer``'s chunk: ``n_action_steps`` actions.
+    @property
+    def guide_offset(self) -> int:
+        """The prefix's place in the horizon: the newest observation's step, n_obs - 1."""
+        return self.config.n_obs - 1
 
-        ``DiffusionPolicyModel.generate`` with that rule: the same noise and steps."""
-        check_guidance(guidance)
+    def generate_guided(self, batch: dict, generators, target: torch.Tensor,
+                        mask: torch.Tensor, max_guidance: float, guidance: str) -> torch.Tensor:
+        """``DiffusionPolicyModel.generate`` with real-time chunking's guidance
+        (``infer_guided``, common/policy.py ``GuidedSampling``: ``capped``, each step's
+        coefficient min(1, L w), L the step's flow-time length, or ``pigdm``, L w, the
+        ``generate`` guidance; policies/common/guidance.py ``sample_diffusion_guided``): the
+        same noise and steps."""
         model, config = self.model, self.config
-        start = config.n_obs - 1
-        target, mask = guidance_target(model.normalizer.normalize, prefix, weights,
-                                       config.horizon, start, self.device)
-        cond = model.global_condition(self.batch(obs))
+        cond = model.global_condition(batch)
         rows = cond.shape[0]
-        noise = normal((rows, config.horizon, config.action_dim), self.generator, cond.device)
+        noise = normal((rows, config.horizon, config.action_dim), generators, cond.device)
 
         def eps_fn(x_t, t):
             return model.unet(x_t, torch.full((rows,), t, device=cond.device), cond)
 
         sequence = sample_diffusion_guided(eps_fn, model.schedule, noise, self.inference_steps,
                                            self.sampler, target, mask, max_guidance,
-                                           guidance, self.generator)
-        sequence = model.normalizer.unnormalize("action", sequence)
-        return sequence[0, start: start + self.n_action_steps].float().cpu().numpy()
+                                           guidance, generators)
+        return model.normalizer.unnormalize("action", sequence)
 
     @torch.inference_mode()
     def infer_samples(self, obs: dict, n: int, weak: bool = False) -> np.ndarray:

@@ -5,14 +5,14 @@ from __future__ import annotations
 import numpy as np
 import torch
 
-from ..common.guidance import check_guidance, guidance_target, sample_flow_guided
+from ..common.guidance import sample_flow_guided
 from ..common.noise import normal
-from ..common.policy import CheckpointPolicy
+from ..common.policy import CheckpointPolicy, GuidedSampling
 from .checkpoint import load_checkpoint
 from .imf import sample
 
 
-class ReactVLAPolicy(CheckpointPolicy):
+class ReactVLAPolicy(GuidedSampling, CheckpointPolicy):
     """Runs a trained ReactVLA checkpoint: one encoding and ``inference_steps`` network
     evaluations per call, returning the first ``n_action_steps`` of the predicted chunk
     (the checkpoint's, paper K = 8, by default; ``n_action_steps=16``, the horizon H, returns
@@ -69,28 +69,20 @@ class ReactVLAPolicy(CheckpointPolicy):
     def finish(self, row: torch.Tensor) -> np.ndarray:
         return row[: self.n_action_steps].float().cpu().numpy()
 
-    @torch.no_grad()  # not inference_mode: the guidance differentiates through the network
-    def infer_guided(self, obs: dict, prefix: np.ndarray, weights: np.ndarray,
-                     max_guidance: float, guidance: str = "capped") -> np.ndarray:
-        """A chunk guided towards ``prefix`` (env actions for the steps from this
-        observation on) under ``weights``: real-time chunking (executors/rtc.py), with
-        ``guidance`` ``capped`` (each step's coefficient min(1, (t - r) w)) or ``pigdm``
-        (RTC's (t - r) w as published; policies/common/guidance.py). As long as ``infer``'s
-        chunk: ``n_action_steps`` actions.
-
-        ``ReactVLA.generate_guided`` with the guidance rule passed on: the observation
-        encoded once, the noise drawn as ``generate`` draws it."""
-        check_guidance(guidance)
+    def generate_guided(self, batch: dict, generators, target: torch.Tensor,
+                        mask: torch.Tensor, max_guidance: float, guidance: str) -> torch.Tensor:
+        """``ReactVLA.generate_guided`` with the guidance rule passed on (``infer_guided``,
+        common/policy.py ``GuidedSampling``: ``capped``, each step's coefficient
+        min(1, (t - r) w), or ``pigdm``, RTC's (t - r) w as published;
+        policies/common/guidance.py): the observation encoded once, the noise drawn as
+        ``generate`` draws it."""
         model = self.model
-        target, mask = guidance_target(model.normalizer.normalize, prefix, weights,
-                                       self.config.horizon, 0, self.device)
-        condition = model.encode(self.batch(obs))
+        condition = model.encode(batch)
         noise = normal((condition.shape[0], self.config.horizon, self.config.action_dim),
-                       self.generator, condition.device)
+                       generators, condition.device)
         chunk = sample_flow_guided(model.velocity(condition), noise, self.inference_steps,
                                    target, mask, max_guidance, guidance)
-        chunk = model.normalizer.unnormalize("action", chunk)
-        return chunk[0, : self.n_action_steps].float().cpu().numpy()
+        return model.normalizer.unnormalize("action", chunk)
 
     @torch.inference_mode()
     def infer_samples(self, obs: dict, n: int, weak: bool = False) -> np.ndarray:
