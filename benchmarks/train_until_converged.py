@@ -24,6 +24,13 @@ label every table shows beside the run's rows; ``OUT/selected.json`` (the form o
 ``benchmarks/learning_curves.py``, with ``training``: the label, steps, epochs, wall-clock
 and the rule) names the selected snapshot. ``--judge-only`` trains nothing: it scores the
 snapshots already made (of a run trained elsewhere) and judges them.
+
+``--prune`` deletes, after each verdict, every scored snapshot but the one the rule selects
+now: the rule takes the best validation success, the later on a tie, so a snapshot it has
+passed over can never be selected again, and the run folder keeps its resume state
+(``OUT/training``, the latest EMA weights), its figures and one snapshot. That is the state to
+commit where a run must go on on another machine (Diffusion Policy's state model: about
+90 MB), rather than a snapshot every ``--every`` steps.
 """
 
 from __future__ import annotations
@@ -32,6 +39,7 @@ import argparse
 import csv
 import importlib
 import json
+import shutil
 import sys
 from pathlib import Path
 
@@ -112,6 +120,8 @@ def main() -> int:
                              "snapshots)")
     parser.add_argument("--max-steps", type=int, default=None,
                         help="of each rollout (default: the env's step limit)")
+    parser.add_argument("--prune", action="store_true",
+                        help="delete the scored snapshots the rule can no longer select")
     parser.add_argument("--judge-only", action="store_true",
                         help="train nothing: score and judge the snapshots already made")
     args = parser.parse_args()
@@ -216,6 +226,8 @@ def main() -> int:
                         args.budget)
         final = verdict.converged or target == args.budget
         write_verdict(run, rule, verdict, args, final)
+        if args.prune:
+            prune(run, [step for step in points if step <= target], verdict.step)
         point = points[target]
         print(f"step {target}: success {point.success:.2f}, val loss {point.val_loss}, "
               f"DDIM/DDPM error {point.ddim_error}/{point.ddpm_error}: {verdict.reason}",
@@ -226,6 +238,14 @@ def main() -> int:
         raise SystemExit(f"error: {run} has no snapshot to judge")
     print(json.loads((run / "convergence.json").read_text())["label"])
     return 0
+
+
+def prune(run: Path, judged: list[int], selected: int) -> None:
+    """Delete the snapshots of the judged steps but ``selected`` (``--prune``)."""
+    for step in judged:
+        snapshot = run / "snapshots" / f"step_{step:06d}"
+        if step != selected and snapshot.is_dir():
+            shutil.rmtree(snapshot)
 
 
 def write_verdict(run: Path, rule, verdict, args, final: bool) -> None:

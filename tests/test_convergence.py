@@ -142,6 +142,14 @@ def test_train_until_converged_trains_scores_judges_and_resumes(tmp_path):
     assert (run / "training" / "log.csv").read_text() == log  # nothing trained
     assert (run / "convergence_rollouts.csv").read_text() == rollouts  # nothing played
     assert (run / "convergence.csv").read_text().splitlines() == rows
+    # --prune keeps the one snapshot the rule selects (and the resume state): a run that
+    # goes on from there needs no other
+    pruned = subprocess.run(command + ["--judge-only", "--prune"], capture_output=True,
+                            text=True, timeout=900)
+    assert pruned.returncode == 0, pruned.stderr[-2000:]
+    assert [p.name for p in (run / "snapshots").iterdir()] == [Path(chosen["snapshot"]).name]
+    assert json.loads((run / "selected.json").read_text())["snapshot"] == chosen["snapshot"]
+    assert (run / "training" / "training_state.json").is_file()
     # a resumed run keeps its batch and configuration: what would change them is refused
     for extra, message in ((["--batch-size", "3"], "is trained at batch 4"),
                            (["--config-kwargs", "action_margin=0.2"],
@@ -153,7 +161,7 @@ def test_train_until_converged_trains_scores_judges_and_resumes(tmp_path):
     # a clone with the figures of steps 2 but neither the snapshot of 4 nor the training
     # state: it refuses to train a second run into the first one's curve
     (run / "convergence.csv").write_text("\n".join(rows[:2]) + "\n")
-    shutil.rmtree(run / "snapshots" / "step_000004")
+    shutil.rmtree(run / "snapshots" / "step_000004", ignore_errors=True)  # pruned or not
     (run / "training" / "training_state.json").unlink()
     orphan = subprocess.run(command, capture_output=True, text=True, timeout=900)
     assert orphan.returncode == 1 and "no training state" in orphan.stderr

@@ -21,6 +21,9 @@
 #     1e-4 the idle arm's readings, which wander by up to 4e-4 rad, are scaled by up to 1e4
 #     and the policy fails every rollout (docs/plans/reactivity.md, "Why Diffusion Policy
 #     never succeeded"; that run's curve: leaderboards/curves/dynamic_PickJump_diffusion_*);
+#     with --prune its folder keeps the resume state, the figures and the one snapshot
+#     the rule selects so far (about 90 MB): committed (git add -f) at a stop where the run
+#     has not ended, so that the next machine goes on from it;
 #   - gate: sync success on 3000..3099 first; below 20 % the executors are not swept and
 #     leaderboards/dynamic_learned_<task>_gate.md says so (a DP sweep costs hours of CPU);
 #   - POLICIES (default "reactvla diffusion") picks which learned policies train and sweep;
@@ -71,7 +74,7 @@ for task in ${TASKS:-PickJump Catch PegMoving}; do
         --data "demos/dynamic/$task.hdf5" --val-data "demos/dynamic/$task-val.hdf5" \
         --out "$dir" --config state --env "$env" "${state[@]}" --val-seed 500 \
         --val-episodes 20 --every 2000 --budget "$dp_budget" --offline-demos 3 \
-        --batch-episodes "${BATCH:-1}" \
+        --batch-episodes "${BATCH:-1}" --prune \
         --config-kwargs range_eps=0.001 ${dp_kwargs[@]+"${dp_kwargs[@]}"}
       continue
     fi
