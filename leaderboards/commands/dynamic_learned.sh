@@ -139,4 +139,17 @@ PY
   runs=()
   for policy in ${POLICIES:-reactvla diffusion}; do runs+=("$(run_of "$policy")"); done
   for table in "${out%.csv}.md" "${out%.csv}_cells.md"; do training_note "${runs[@]}" >> "$table"; done
+  # the comparison itself: soft RTC, hard masking and naive async paired seed by seed at
+  # each delay, with 95 % intervals, at each execution horizon swept (s = d; s = H / 2: 8
+  # for ReactVLA's H = 16, 7 for Diffusion Policy's 15)
+  differences=${out%.csv}_differences.md
+  printf '%s\n\n' "# $task: paired differences between executors (success, points of %)" \
+    > "$differences"
+  for s in d 8 7; do
+    for pair in "rtc hard" "rtc async" "hard async"; do
+      read -r b a <<< "$pair"
+      table=$(python benchmarks/executor_difference.py "$out" --executors "$b:s=$s" "$a:s=$s") \
+        && printf '%s\n\n' "$table" >> "$differences"
+    done
+  done
 done
