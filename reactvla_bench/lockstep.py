@@ -23,9 +23,12 @@ What it does not allow. A call's wall time is that of a shared pass, not the pol
 latency models that read it (``measured``, ``scale``) are refused; the simulated timing's
 fixed delays (``ms:``, ``steps:``, profiles) and sync timing are what it is for. Episodes
 of a sequence (one random stream) are played in order by one player, not at once.
-A fault stays an episode's own (its row holds the error); the worker's time limit applies
-to each episode, and an episode that overruns it has the worker stopped: its row says so,
-and the episodes it was playing beside it are played again by the successor.
+A fault stays an episode's own (its row holds the error, a ``SystemExit`` or a
+KeyboardInterrupt the policy raises included); the time limit applies to each episode. A
+worker that dies, or whose episode overruns its limit, while it plays several is stopped,
+and each of them is played again alone by a successor (workers.py, ``suspects``): a hang in
+a shared pass stalls every slot and a crash takes them all, so only an episode that fails
+alone gets the row.
 """
 
 from __future__ import annotations
@@ -73,9 +76,16 @@ class Lockstep:
     def __init__(self, policy: Any, traits: Any, slots: int, given: dict[str, Any]):
         if traits.fork is None:
             raise SetupError("--batch-episodes needs a policy with fork() (the learned "
-                             "policies: reactvla, act, diffusion)")
-        if hasattr(policy, "batch_rows") and "batch_rows" not in given:
-            policy.batch_rows = slots  # every pass of one shape, whoever meets in it
+                             "policies: reactvla, act, diffusion, lerobot)")
+        if hasattr(policy, "batch_rows"):
+            if "batch_rows" not in given:
+                policy.batch_rows = slots  # every pass of one shape, whoever meets in it
+            elif not given["batch_rows"] or given["batch_rows"] < slots:
+                # passes of fewer rows than could meet in one: its shape, and so its
+                # rounding, would depend on who met in it
+                raise SetupError(f"--batch-episodes {slots} with --policy-kwargs batch_rows="
+                                 f"{given['batch_rows']}: batch_rows must be at least "
+                                 f"{slots} (or left out: it is then {slots})")
         self.policy, self.traits = policy, traits
         self._playing = 0
         self._lock = threading.Lock()
@@ -109,8 +119,8 @@ class Lockstep:
                     answers = [each(lambda s=s, a=a: s.infer_samples(*a)) for s, *a in asked]
                 if len(answers) != len(members):
                     raise RuntimeError(f"{len(answers)} answers for {len(members)} requests")
-            except Exception as error:  # noqa: BLE001 - this kind's pass: its requests fail
-                answers = [error] * len(members)
+            except BaseException as error:  # noqa: BLE001 - this kind's pass: its requests
+                answers = [error] * len(members)  # fail (a SystemExit too: no Ctrl-C here)
             for i, answer in zip(members, answers, strict=True):
                 rows[i] = answer
         return rows
@@ -122,8 +132,8 @@ class Lockstep:
 def each(call: Callable[[], Any]) -> Any:
     try:
         return call()
-    except Exception as error:  # noqa: BLE001 - this request's own
-        return error
+    except BaseException as error:  # noqa: BLE001 - this request's own (on the batching
+        return error  # thread, where no Ctrl-C arrives: a KeyboardInterrupt is raised code)
 
 
 class LockstepSession:
@@ -210,9 +220,9 @@ def play_lockstep(prepared: tuple[Lockstep, list[Any]], take: Callable[[], Any],
             lockstep.begin()
             try:
                 row = slot.play(episode)
-            except KeyboardInterrupt:
-                raise
             except BaseException as error:  # noqa: BLE001 - a harness fault: this episode
+                # (on a slot's thread no Ctrl-C arrives: signals go to the main thread, so a
+                # KeyboardInterrupt here is one the policy or the env raised itself)
                 row = crash_row(episode, f"the worker failed: {type(error).__name__}: "
                                          f"{error}")
             finally:

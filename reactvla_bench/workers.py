@@ -306,6 +306,11 @@ def _play_in_workers(plan: Plan, episodes: list[Episode],
     # (id, tag) -> (time.monotonic() due, limit s)
     deadlines: dict[tuple[int, int], tuple[float, float]] = {}
     tags = iter(range(1 << 62))
+    # episodes in flight beside others when their worker died or overran (lockstep): which
+    # of them was at fault is unknown, so each is played again alone, and the one that
+    # fails alone gets the row (no innocent row depends on its neighbours)
+    suspects: deque[Episode] = deque()
+    alone: set[tuple[int, int]] = set()  # (id, tag) of a suspect in flight
     ready: set[int] = set()
     announced = False
     early_deaths = 0
@@ -328,18 +333,28 @@ def _play_in_workers(plan: Plan, episodes: list[Episode],
     def dispatch(worker_id: int) -> None:
         tasks = workers[worker_id][1]
         playing = in_flight.setdefault(worker_id, {})
-        while len(playing) < capacity:
-            episode = take_next(pending, owner, worker_id, workers)
-            if episode is None:
-                if not playing:  # nothing left, or only other workers' sequences: it
-                    tasks.put(None)  # closes and says goodbye
-                return
+
+        def send(episode: Episode) -> int:
             tag = next(tags)
             playing[tag] = episode
             limit = plan.config.episode_time_limit(episode.step_limit)
             if limit is not None:
                 deadlines[worker_id, tag] = (time.monotonic() + limit, limit)
             tasks.put((tag, episode))
+            return tag
+
+        if any((worker_id, tag) in alone for tag in playing):
+            return  # a suspect plays alone
+        if suspects and not playing:
+            alone.add((worker_id, send(suspects.popleft())))
+            return
+        while len(playing) < capacity:
+            episode = take_next(pending, owner, worker_id, workers)
+            if episode is None:
+                if not playing and not suspects:  # nothing left, or only other workers'
+                    tasks.put(None)  # sequences: it closes and says goodbye
+                return
+            send(episode)
 
     def bury(worker: int, why: str = "", culprit: int | None = None
              ) -> Iterator[dict[str, Any]]:
@@ -355,22 +370,60 @@ def _play_in_workers(plan: Plan, episodes: list[Episode],
         playing = in_flight.pop(worker, {})
         for tag in playing:
             deadlines.pop((worker, tag), None)
-        if culprit is not None:  # the others did nothing wrong: at the front of the queue
-            pending.extendleft(reversed([e for t, e in playing.items() if t != culprit]))
-            playing = {culprit: playing[culprit]} if culprit in playing else {}
+            alone.discard((worker, tag))
+        if len(playing) > 1:
+            # several at once (lockstep): a neighbour's hang stalls every slot's passes and
+            # a crash takes them all, so which one failed is unknown: each is played again
+            # alone (no sequences here: check_lockstep refuses them)
+            suspects.extend(playing.values())
+            playing = {}
+        elif culprit is not None and culprit not in playing:
+            playing = {}
         for episode in playing.values():
             yield crash_row(plan, episode, why or f"worker process died (exit code "
                                                   f"{process.exitcode})")
             yield from drop_sequence(plan, episode, pending, "its worker")
-        if not playing and culprit is None and worker not in ready:
+        if not playing and not suspects and culprit is None and worker not in ready:
             early_deaths += 1
             if early_deaths >= MAX_EARLY_DEATHS:
                 raise SetupError(f"worker processes die before they are ready "
                                  f"(exit code {process.exitcode}; a script that starts a "
                                  f"run must do so under if __name__ == '__main__':, as "
                                  f"multiprocessing's workers import it)") from None
-        if pending and len(workers) < plan.config.workers:
+        if (pending or suspects) and len(workers) < plan.config.workers:
             spawn()
+
+    def receive(worker: int, pipe: Any) -> Iterator[dict[str, Any]]:
+        """One message of ``worker``'s: its rows yielded; returns whether the worker is
+        still there to read from."""
+        nonlocal announced
+        try:
+            kind, _, payload = pipe.recv()
+        except (EOFError, OSError, pickle.UnpicklingError):
+            yield from bury(worker)  # died, perhaps in the middle of a message
+            return False
+        if kind == "fatal":
+            raise SetupError(payload)
+        if kind == "ready":
+            ready.add(worker)
+            if not announced:
+                on_ready()
+                announced = True
+            dispatch(worker)
+        elif kind == "row":
+            tag, row = payload
+            in_flight.get(worker, {}).pop(tag, None)
+            deadlines.pop((worker, tag), None)
+            alone.discard((worker, tag))
+            yield row
+            dispatch(worker)
+        elif kind == "exit" and in_flight.get(worker):  # the policy ended the worker
+            yield from bury(worker, "the worker ended in the middle of the episode")
+        elif kind == "exit":
+            process, _, reader = workers.pop(worker)
+            _stop(process, grace_s=10)
+            reader.close()
+        return worker in workers
 
     for _ in range(min(plan.config.workers, len(episodes))):
         spawn()
@@ -386,33 +439,11 @@ def _play_in_workers(plan: Plan, episodes: list[Episode],
                         yield from bury(worker)
             for pipe in arrived:
                 worker = by_pipe[pipe]
-                if worker not in workers:
-                    continue  # buried in this round already
-                try:
-                    kind, _, payload = pipe.recv()
-                except (EOFError, OSError, pickle.UnpicklingError):
-                    yield from bury(worker)  # died, perhaps in the middle of a message
-                    continue
-                if kind == "fatal":
-                    raise SetupError(payload)
-                if kind == "ready":
-                    ready.add(worker)
-                    if not announced:
-                        on_ready()
-                        announced = True
-                    dispatch(worker)
-                elif kind == "row":
-                    tag, row = payload
-                    in_flight.get(worker, {}).pop(tag, None)
-                    deadlines.pop((worker, tag), None)
-                    yield row
-                    dispatch(worker)
-                elif kind == "exit" and in_flight.get(worker):  # the policy ended the worker
-                    yield from bury(worker, "the worker ended in the middle of the episode")
-                elif kind == "exit":
-                    process, _, reader = workers.pop(worker)
-                    _stop(process, grace_s=10)
-                    reader.close()
+                # every message the pipe holds (a worker of N slots may have sent several
+                # rows), before the deadlines below: a row sent in time is never lost
+                while worker in workers:
+                    if not (yield from receive(worker, pipe)) or not pipe.poll():
+                        break
             # after the rows that came in time: the episodes that did not
             now = time.monotonic()
             for (worker, tag), (due, limit) in list(deadlines.items()):

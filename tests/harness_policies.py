@@ -254,9 +254,11 @@ class ParsingPolicy(HoldPolicy):
 
 def _learned_with_a_fault(fault_in: str):
     """A tiny ReactVLA (a checkpoint folder) that, in the episode of seed ``seed``, raises
-    (``raise``: its observation is malformed, in the batched pass) or blocks for ever
-    (``block``: in its reset, on the slot's own thread): what ``--batch-episodes`` must
-    keep to that one episode."""
+    (``raise``: its observation is malformed, in the batched pass; ``exit``: a stray
+    ``sys.exit`` there), blocks for ever (``block``: in its reset, on the slot's own
+    thread), raises KeyboardInterrupt itself (``interrupt``, in its reset) or ends its
+    process (``die``, in its reset): what ``--batch-episodes`` must keep to that one
+    episode."""
     from reactvla_bench.policies.reactvla.policy import ReactVLAPolicy
 
     class Learned(ReactVLAPolicy):
@@ -274,10 +276,18 @@ def _learned_with_a_fault(fault_in: str):
                 import threading
 
                 threading.Event().wait()
+            if self.armed and fault_in == "interrupt":
+                raise KeyboardInterrupt
+            if self.armed and fault_in == "die":
+                import os
+
+                os._exit(3)
 
         def batch(self, obs):
             if self.armed and fault_in == "raise":
                 raise ValueError("a malformed observation")
+            if self.armed and fault_in == "exit":
+                raise SystemExit(1)
             return super().batch(obs)
 
     return Learned
@@ -289,3 +299,15 @@ def RaisingLearned(checkpoint=None, **kwargs):
 
 def BlockingLearned(checkpoint=None, **kwargs):
     return _learned_with_a_fault("block")(checkpoint, **kwargs)
+
+
+def ExitingLearned(checkpoint=None, **kwargs):
+    return _learned_with_a_fault("exit")(checkpoint, **kwargs)
+
+
+def InterruptingLearned(checkpoint=None, **kwargs):
+    return _learned_with_a_fault("interrupt")(checkpoint, **kwargs)
+
+
+def DyingLearned(checkpoint=None, **kwargs):
+    return _learned_with_a_fault("die")(checkpoint, **kwargs)

@@ -133,18 +133,27 @@ def test_batched_episodes_refuse_what_they_cannot_keep(tmp_path, learned_checkpo
     assert "--batch-episodes 2" in result.stderr.strip().splitlines()[-1]
 
 
-def test_a_fault_in_one_batched_episode_is_its_own_row(tmp_path, learned_checkpoints):
-    """Seed 1's observations fail in the shared pass: its row holds the error, the other
-    episodes, played beside it, are whole; the run's exit status says one failed."""
+@pytest.mark.parametrize("policy, error", [
+    ("RaisingLearned", "a malformed observation"),  # raised in the shared pass
+    ("ExitingLearned", "SystemExit"),  # a stray sys.exit there
+    ("InterruptingLearned", "KeyboardInterrupt"),  # raised by the policy, on its slot
+    ("DyingLearned", "worker process died"),  # its process ended beside the others
+])
+def test_a_fault_in_one_batched_episode_is_its_own_row(tmp_path, learned_checkpoints,
+                                                      policy, error):
+    """Seed 1's episode fails (in the shared pass, on its slot's thread, or with its
+    process): its row holds the error, the other episodes, played beside it, are whole
+    (where the process died, each is played again alone: the one that fails alone gets the
+    row); the run's exit status says one failed."""
     out = tmp_path / "r.csv"
-    result = cli("run", "--policy", "harness_policies:RaisingLearned",
+    result = cli("run", "--policy", f"harness_policies:{policy}",
                  "--checkpoint", learned_checkpoints["reactvla"], "--env", ENV,
                  "--episodes", "4", "--max-steps", "20", "--batch-episodes", "3",
-                 "--out", str(out))
+                 "--episode-timeout", "60", "--out", str(out))
     assert result.returncode == 3, result.stderr
     rows = {int(row["seed"]): row for row in read_rows(out)}
     assert sorted(rows) == [0, 1, 2, 3]
-    assert "a malformed observation" in rows[1]["error"], rows[1]["error"]
+    assert error in rows[1]["error"], rows[1]["error"]
     assert all(rows[seed]["error"] == "" and rows[seed]["steps"] == "20" for seed in (0, 2, 3))
 
 
@@ -179,6 +188,12 @@ def test_the_shared_policy_pads_every_pass_to_the_slots(learned_checkpoints):
     given = policy_from("reactvla", learned_checkpoints["reactvla"], {"batch_rows": 5}, "cpu")
     Lockstep(given, traits_of(given), 3, {"batch_rows": 5}).close()
     assert given.batch_rows == 5
+    # fewer rows than can meet in a pass: its shape would depend on who met in it
+    for rows in (2, 0):
+        few = policy_from("reactvla", learned_checkpoints["reactvla"], {"batch_rows": rows},
+                          "cpu")
+        with pytest.raises(SetupError, match="batch_rows must be at least 3"):
+            Lockstep(few, traits_of(few), 3, {"batch_rows": rows})
     hold = make_policy("hold")
     with pytest.raises(SetupError, match="fork"):
         Lockstep(hold, traits_of(hold), 3, {})

@@ -107,7 +107,10 @@ class CheckpointPolicy:
             before = session.episode_state()
             try:
                 parts.append(session.batch(obs))
-            except Exception as error:  # noqa: BLE001 - this row's observation, its own fault
+            except KeyboardInterrupt:
+                raise
+            except BaseException as error:  # noqa: BLE001 - this row's observation, its own
+                # fault, SystemExit included (a policy's stray sys.exit is its episode's row)
                 session.restore_episode_state(before)
                 rows[i] = error
                 continue
@@ -123,14 +126,16 @@ class CheckpointPolicy:
                                              pass_rows(self.batch_rows, len(passed)),
                                              self.device)
             output = run(batch, generators, passed)
-        except Exception:
+        except BaseException:
             for i, before in zip(passed, saved, strict=True):
                 sessions[i].restore_episode_state(before)
             raise
         for j, i in enumerate(passed):
             try:
                 rows[i] = sessions[i].finish(output[j])
-            except Exception as error:  # noqa: BLE001 - this row's own, its neighbours go on
+            except KeyboardInterrupt:
+                raise
+            except BaseException as error:  # noqa: BLE001 - this row's own, its neighbours go on
                 rows[i] = error
         return rows
 
