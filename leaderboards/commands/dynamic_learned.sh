@@ -53,6 +53,10 @@ fi
 episodes=${EPISODES:-100}
 state=(--env-kwargs obs_mode=state)
 mkdir -p demos/dynamic leaderboards/curves
+# a sweep whose episodes include a fault (exit status 3: its rows hold the errors) lets the
+# others go on; the script's own exit status is then 3 (--retry-errors plays them again)
+faults=0
+sweep_rows() { reactvla-bench sweep "$@" || { local rc=$?; [ "$rc" -eq 3 ] || exit "$rc"; faults=3; }; }
 for task in ${TASKS:-PickJump Catch PegMoving}; do
   env=RoboIMI-$task-v1
   out=leaderboards/dynamic_learned_$task.csv
@@ -99,7 +103,7 @@ for task in ${TASKS:-PickJump Catch PegMoving}; do
   learned_sweep() {
     local policy=$1 checkpoint=$2 horizon=$3 rate
     shift 3
-    reactvla-bench sweep --policy "$policy" --checkpoint "$checkpoint" --policy-kwargs "$@" \
+    sweep_rows --policy "$policy" --checkpoint "$checkpoint" --policy-kwargs "$@" \
       --chunk-horizon "$horizon" --executor sync "${sweep[@]}" --batch-episodes "${BATCH:-1}"
     rate=$(python - "$out" "$policy" "$checkpoint" "$@" <<'PY'
 import csv, json, sys
@@ -114,7 +118,7 @@ PY
 )
     if [ "$rate" -ge 20 ]; then
       verdict "- $policy $*: $rate, swept"
-      reactvla-bench sweep --policy "$policy" --checkpoint "$checkpoint" \
+      sweep_rows --policy "$policy" --checkpoint "$checkpoint" \
         --policy-kwargs "$@" --chunk-horizon "$horizon" --executor sync async rtc hard \
         "${sweep[@]}" --batch-episodes "${BATCH:-1}"
     else
@@ -131,7 +135,7 @@ PY
       learned_sweep diffusion "$checkpoint" 15 n_action_steps=15 sampler=ddim inference_steps=10
     fi
   done
-  reactvla-bench sweep --policy scripted --policy-kwargs replan=True chunk=16 \
+  sweep_rows --policy scripted --policy-kwargs replan=True chunk=16 \
     --chunk-horizon 16 --executor sync async hold "${sweep[@]}"
   reactvla-bench leaderboard "$out" --table reactivity --metric success \
     --out "${out%.csv}.md"
@@ -153,3 +157,4 @@ PY
     done
   done
 done
+exit "$faults"
