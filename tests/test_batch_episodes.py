@@ -30,10 +30,13 @@ def run(tmp_path, name, checkpoint, policy, timing, **config):
         report.rows
 
 
-@pytest.mark.parametrize("policy, executor", [("reactvla", "rtc:s=d"), ("reactvla", "sync"),
-                                              ("diffusion", "rtc:s=d")])
+@pytest.mark.parametrize("policy, executor, workers", [
+    ("reactvla", "rtc:s=d", 1), ("reactvla", "sync", 1), ("diffusion", "rtc:s=d", 1),
+    ("reactvla", "bid", 1),  # infer_samples: each session's own pass
+    ("reactvla", "rtc:s=d", 2),  # two workers of two slots each
+])
 def test_batched_episodes_give_the_rows_of_the_policy_with_batch_rows(
-        tmp_path, learned_checkpoints, policy, executor):
+        tmp_path, learned_checkpoints, policy, executor, workers):
     """Three episodes on two slots (passes of two, of one at the end) against the same
     episodes one at a time with batch_rows 2: the same rows, number for number. Fails if a
     row drew another session's noise, or was guided towards another row's prefix."""
@@ -42,7 +45,7 @@ def test_batched_episodes_give_the_rows_of_the_policy_with_batch_rows(
     alone, _ = run(tmp_path, "alone", learned_checkpoints[policy], policy, timing,
                    policy_kwargs={**kwargs, "batch_rows": 2})
     together, rows = run(tmp_path, "together", learned_checkpoints[policy], policy, timing,
-                         policy_kwargs=kwargs, batch_episodes=2)
+                         policy_kwargs=kwargs, batch_episodes=2, workers=workers)
     assert together == alone
     assert not any(row["error"] for row in rows)
     # rows keyed as the policy's own; each says how many requests shared its passes
