@@ -136,14 +136,15 @@ def test_batched_episodes_refuse_what_they_cannot_keep(tmp_path, learned_checkpo
     assert "--batch-episodes 2" in result.stderr.strip().splitlines()[-1]
 
 
-@pytest.mark.parametrize("policy, error", [
-    ("RaisingLearned", "a malformed observation"),  # raised in the shared pass
-    ("ExitingLearned", "SystemExit"),  # a stray sys.exit there
-    ("InterruptingLearned", "KeyboardInterrupt"),  # raised by the policy, on its slot
-    ("DyingLearned", "worker process died"),  # its process ended beside the others
+@pytest.mark.parametrize("policy, error, workers", [
+    ("RaisingLearned", "a malformed observation", 1),  # raised in the shared pass
+    ("ExitingLearned", "SystemExit", 1),  # a stray sys.exit there
+    ("InterruptingLearned", "KeyboardInterrupt", 1),  # raised by the policy, on its slot
+    ("DyingLearned", "worker process died", 1),  # its process ended beside the others
+    ("DyingLearned", "worker process died", 2),  # ... with another worker beside it
 ])
 def test_a_fault_in_one_batched_episode_is_its_own_row(tmp_path, learned_checkpoints,
-                                                      policy, error):
+                                                      policy, error, workers):
     """Seed 1's episode fails (in the shared pass, on its slot's thread, or with its
     process): its row holds the error, the other episodes, played beside it, are whole
     (where the process died, each is played again alone: the one that fails alone gets the
@@ -152,7 +153,7 @@ def test_a_fault_in_one_batched_episode_is_its_own_row(tmp_path, learned_checkpo
     result = cli("run", "--policy", f"harness_policies:{policy}",
                  "--checkpoint", learned_checkpoints["reactvla"], "--env", ENV,
                  "--episodes", "4", "--max-steps", "20", "--batch-episodes", "3",
-                 "--episode-timeout", "60", "--out", str(out))
+                 "--workers", str(workers), "--episode-timeout", "60", "--out", str(out))
     assert result.returncode == 3, result.stderr
     rows = {int(row["seed"]): row for row in read_rows(out)}
     assert sorted(rows) == [0, 1, 2, 3]
