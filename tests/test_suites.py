@@ -80,7 +80,8 @@ HARNESS_MODULES = ["cli.py", "config.py", "plan.py", "build.py", "workers.py", "
                    "ray_backend.py",
                    "executors/base.py", "executors/chunking.py", "executors/rtc.py",
                    "executors/bid.py", "executors/future.py", "motion.py",
-                   "latency.py", "reactivity.py", "compare.py", "convergence.py"]
+                   "latency.py", "reactivity.py", "compare.py", "convergence.py",
+                   "lockstep.py"]
 
 
 @pytest.mark.parametrize("module", HARNESS_MODULES)
