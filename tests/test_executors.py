@@ -549,7 +549,7 @@ def test_a_subclass_that_changes_what_a_run_stands_for_is_asked_every_step():
     assert runs_of(PauseExecutor(pause=1)) is None
     having = {name for name, cls in BUILTIN.items() if runs_of(cls()) is not None}
     assert having == {"sync", "hold", "async", "continue", "rtc", "hard", "bid", "future",
-                      "ensemble", "blend"}
+                      "ensemble"}
     assert runs_of(Recording(parse_executor("async").build())) is None
 
 

@@ -344,31 +344,3 @@ class BlendExecutor(Executor):
             source, mean = self._born.pop(t)
             self.source, self.age = source, t - mean
         return action
-
-    def run(self, t: int, expected_delay: int) -> np.ndarray | None:
-        """The queued commands of steps ``t + 1``, ... while ``wants`` stays False (a call in
-        flight, to the step before it is ready; else while the queue stays longer than the
-        threshold) and each has the origins of step ``t``'s (so that its age is one step
-        more): taken from the queue as ``action`` takes them, so that the queue is what
-        asking at every step leaves. The loop then asks this executor at a call's step, at
-        its arrival and where the queue runs short, not at every step."""
-        queue, born = self._queue, self._born
-        if not self._size:
-            return None
-        origins = born.get(t + 1)
-        pending = self._pending
-        steps = []
-        step, left = t + 1, len(queue)  # left: the queue's length before step's action
-        while step in queue and born[step] == origins and (
-                step < pending[0] if pending is not None
-                else left > self.threshold * self._size):
-            if origins[0] != self.source or step - origins[1] != self.age + (step - t):
-                break  # not one step older than step t's command: asked
-            steps.append(step)
-            step, left = step + 1, left - 1
-        if not steps:
-            return None
-        rows = np.stack([queue.pop(step) for step in steps])
-        for step in steps:
-            del born[step]
-        return rows
