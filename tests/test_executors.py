@@ -489,22 +489,10 @@ def test_an_executors_run_sends_what_asking_it_every_step_sends(name, d, k):
     fast, outcome, asked_fast = asked_or_run(name, d, k, asked=False)
     slow, reference, asked_slow = asked_or_run(name, d, k, asked=True)
     assert fast == slow
-    for field in ("executor_stats", "delays", "steps_during_inference"):
+    for field in ("motion", "executor_stats", "delays", "steps_during_inference"):
         assert getattr(outcome, field) == getattr(reference, field), field
-    assert same_motion(outcome.motion, reference.motion)
     assert len(outcome.latencies_s) == len(reference.latencies_s)
     assert asked_fast <= asked_slow
-
-
-def same_motion(fast: dict, slow: dict) -> bool:
-    """The motion metrics of a run and of asking every step: equal, but for the mean age,
-    which a run adds up as the first step's plus one a step and asking as each step's own:
-    an ensemble's merged ages are weighted sums whose weights sum to 1 to rounding."""
-    if fast.keys() != slow.keys():
-        return False
-    return all(fast[key] == pytest.approx(slow[key], rel=1e-12, abs=1e-12)
-               if key == "action_age_mean" and slow[key] is not None else fast[key] == slow[key]
-               for key in slow)
 
 
 @pytest.mark.parametrize("name", RUNS)
@@ -514,7 +502,7 @@ def test_a_run_ends_where_a_varying_delay_brings_a_chunk(name):
     fast, outcome, _ = asked_or_run(name, "profile:p0=20,p100=100", 12, asked=False)
     slow, reference, _ = asked_or_run(name, "profile:p0=20,p100=100", 12, asked=True)
     assert fast == slow and outcome.delays == reference.delays
-    assert same_motion(outcome.motion, reference.motion)
+    assert outcome.motion == reference.motion
 
 
 def test_the_loop_ends_a_run_at_the_arrival_of_the_call_in_flight():
@@ -548,20 +536,18 @@ def test_a_subclass_that_changes_what_a_run_stands_for_is_asked_every_step():
 
     assert runs_of(PauseExecutor(pause=1)) is None
     having = {name for name, cls in BUILTIN.items() if runs_of(cls()) is not None}
-    assert having == {"sync", "hold", "async", "continue", "rtc", "hard", "bid", "future",
-                      "ensemble"}
+    assert having == {"sync", "hold", "async", "continue", "rtc", "hard", "bid", "future"}
     assert runs_of(Recording(parse_executor("async").build())) is None
 
 
 def test_runs_spare_the_loop_its_questions():
     # hold at d = 0, chunks of 8: asked once a chunk (at its call), not 8 times; async,
-    # s = 3, d = 1: asked at the call and at the arrival, the third step runs; ensemble
-    # calls at every free step, so wants is asked at the steps no call is in flight either
-    # way (its run covers the steps in between, where the loop asks nothing)
+    # s = 3, d = 1: asked at the call and at the arrival, the third step runs; ensemble has
+    # no runs: asked every step either way
     assert asked_or_run("hold", 0, 8, asked=False)[2] == 40 / 8
     assert asked_or_run("async:s=3", 1, 8, asked=False)[2] == 40 - 13
-    assert asked_or_run("ensemble", 3, 8, asked=False)[2] == \
-        asked_or_run("ensemble", 3, 8, asked=True)[2]
+    assert asked_or_run("ensemble", 1, 8, asked=False)[2] == \
+        asked_or_run("ensemble", 1, 8, asked=True)[2]
 
 
 def test_kinetix_naive_async_executes_old_d_then_new_d_to_s():

@@ -222,48 +222,19 @@ class EnsembleExecutor(Executor):
             origin, chunk = chunks[0]
             self.source, self.age = origin, float(t - origin)
             return chunk[t - origin]
-        live = [(origin, chunk) for origin, chunk in chunks if t - origin < len(chunk)]
-        action, self.source, self.age = self._merged(t, live)
-        return action
-
-    def _merged(self, t: int, live: list[tuple[int, np.ndarray]]) -> tuple[np.ndarray, int,
-                                                                             float]:
-        """(the weighted mean of the ``live`` chunks' actions for step ``t``, its source:
-        the newest chunk's origin, its age: the weighted mean of the predictions' ages)."""
+        live = [(t - origin, chunk) for origin, chunk in chunks if t - origin < len(chunk)]
         count = len(live)
         cached = self._weights.get(count)
         if cached is None:
             weights = ensemble_weights(count, self.m)
             cached = self._weights[count] = (weights, weights.tolist())
         weights, plain = cached
+        self.source = t - live[-1][0]
         # the weighted mean of its predictions' ages (a few floats: plain Python)
-        age = sum(w * (t - origin) for w, (origin, _) in zip(plain, live, strict=True))
-        rows = np.array([chunk[t - origin] for origin, chunk in live])
+        self.age = sum(w * age for w, (age, _) in zip(plain, live, strict=True))
+        rows = np.array([chunk[age] for age, chunk in live])
         merged = weights @ rows.reshape(count, -1)  # actions of any shape, flattened
-        return merged.reshape(rows.shape[1:]).astype(rows.dtype, copy=False), \
-            live[-1][0], age
-
-    def run(self, t: int, expected_delay: int) -> np.ndarray | None:
-        """The commands of steps ``t + 1``, ... while a call is in flight (``wants`` is False
-        only then) and the live chunks stay the same: to the step before the first of them
-        runs out or the call in flight is ready, each made by ``action``'s own arithmetic
-        (``_merged``), at once. The loop then asks this executor at a call's step and at
-        its arrival, not at every step (the harness overhead:
-        benchmarks/harness_overhead.py). The ages of a run grow by one a step, as the
-        weights sum to 1 (to rounding)."""
-        if self._pending is None:
-            return None  # no call in flight: the next step starts one (wants)
-        live = [(origin, chunk) for origin, chunk in self._chunks if t - origin < len(chunk)]
-        if not live:
-            return None
-        # to the first live chunk's last action, and before the chunk in flight is ready
-        end = min(self._pending[0], *(origin + len(chunk) for origin, chunk in live))
-        if end <= t + 1:
-            return None
-        if len(live) == 1:  # the one chunk's own actions, as action sends them
-            origin, chunk = live[0]
-            return chunk[t + 1 - origin:end - origin]
-        return np.stack([self._merged(u, live)[0] for u in range(t + 1, end)])
+        return merged.reshape(rows.shape[1:]).astype(rows.dtype, copy=False)
 
 
 def ensemble_weights(count: int, m: float = ACT_M) -> np.ndarray:
