@@ -292,10 +292,10 @@ def _play_in_workers(plan: Plan, episodes: list[Episode],
                      on_ready: Callable[[], None]) -> Iterator[dict[str, Any]]:
     """The pool: this process hands each worker one episode at a time (``--batch-episodes
     N``: up to N), so it always knows what a worker is playing, and since when. A worker
-    that dies gets a crash row for each episode it was playing and a successor for the
-    episodes still to play; one whose episode outlives its time limit is killed (with its
-    process group), that episode's row says so, and the episodes it was playing beside it
-    are played again. The episodes of a sequence all go to the worker that took its
+    that dies, or whose episode outlives its time limit (it is killed, with its process
+    group), gets a successor for the episodes still to play; the episode it was playing
+    gets a crash row, or, where it was playing several, each of them is played again
+    alone (``suspects``). The episodes of a sequence all go to the worker that took its
     first, in order."""
     context = _context()
     pending = deque(episodes)
@@ -360,9 +360,9 @@ def _play_in_workers(plan: Plan, episodes: list[Episode],
              ) -> Iterator[dict[str, Any]]:
         """A worker gone without saying goodbye, or stopped here (``why``: its episode's
         error): its process group killed, a crash row for what it was playing (and the rest
-        of that sequence), and a successor while episodes remain. ``culprit``: the tag of
-        the one episode at fault (its time limit); the others it was playing are played
-        again."""
+        of that sequence), and a successor while episodes remain; several in flight are
+        played again alone instead. ``culprit``: the tag of the episode whose time limit
+        passed."""
         nonlocal early_deaths
         process, _, reader = workers.pop(worker)
         _stop(process)
