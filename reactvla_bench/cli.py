@@ -120,6 +120,7 @@ def cmd_list(args: argparse.Namespace) -> int:
 
 def cmd_collect(args: argparse.Namespace) -> int:
     from .collect import collect
+    from .demos import DemoFileMismatch
 
     env_id = check_env_id(args.env)
     if args.episodes < 1:
@@ -132,10 +133,14 @@ def cmd_collect(args: argparse.Namespace) -> int:
     try:
         result = collect(env_id, args.episodes, args.out, seed=args.seed,
                          keep_failed=args.keep_failed, env_kwargs=env_kwargs)
+    except DemoFileMismatch as error:
+        raise UsageError(str(error)) from None
     except (TypeError, ValueError) as error:  # e.g. a bad --env-kwargs value
         raise UsageError(f"cannot build {env_id}: {error}") from None
+    held = result.kept - result.new  # recorded by an earlier call: not played again
     print(f"kept {result.kept} of {result.attempted} episodes (seeds {args.seed}.."
-          f"{args.seed + result.attempted - 1}) in {result.path}")
+          f"{args.seed + result.attempted - 1}) in {result.path}"
+          + (f", {held} of them already there" if held else ""))
     return 0 if result.kept == args.episodes else 1
 
 

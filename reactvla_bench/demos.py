@@ -55,21 +55,40 @@ class Episode:
         return {key: np.stack(values) for key, values in keys.items()}
 
 
+class DemoFileMismatch(ValueError):
+    """The file already holds demonstrations of another env or other env settings."""
+
+
 class DemoWriter:
-    """Appends episodes to an HDF5 file, flushing after each so none that finished is lost."""
+    """Appends episodes to an HDF5 file, flushing after each so none that finished is lost.
+
+    A file that already holds demonstrations is resumed: ``seeds`` says which seeds it holds,
+    so that a collection run again skips them instead of storing them twice. A file recorded
+    from another env id or other env settings is refused (``DemoFileMismatch``) before
+    anything is written to it."""
 
     def __init__(self, path: str | Path, env_id: str, instruction: str,
                  env_kwargs: dict[str, Any], control_hz: float):
         Path(path).parent.mkdir(parents=True, exist_ok=True)
+        settings = json.dumps(env_kwargs, sort_keys=True)
         self.file = h5py.File(path, "a")
         self.data = self.file.require_group("data")
+        self.seeds = {int(group.attrs["seed"]) for name, group in self.data.items()
+                      if name.startswith("demo_")}
+        if self.seeds:
+            held = (self.data.attrs.get("env_id"), self.data.attrs.get("env_kwargs"))
+            if held != (env_id, settings):
+                self.file.close()
+                raise DemoFileMismatch(
+                    f"{path} already holds demos of {held[0]} with env settings {held[1]}, "
+                    f"not of {env_id} with {settings}: choose another --out")
         self.data.attrs.update({
             "env_id": env_id,
             "instruction": instruction,
-            "env_kwargs": json.dumps(env_kwargs, sort_keys=True),
+            "env_kwargs": settings,
             "control_hz": control_hz,
         })
-        self.count = sum(1 for name in self.data if name.startswith("demo_"))
+        self.count = len(self.seeds)
         self.data.attrs.setdefault("total", 0)
 
     def write(self, episode: Episode) -> str:
@@ -95,6 +114,7 @@ class DemoWriter:
             "cumulative_reward": float(np.sum(episode.rewards)),
         })
         self.data.attrs["total"] = int(self.data.attrs["total"]) + steps
+        self.seeds.add(episode.seed)
         self.count += 1
         self.file.flush()
         return name

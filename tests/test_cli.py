@@ -40,6 +40,32 @@ def test_malformed_env_kwargs_is_one_line_and_exit_2(tmp_path):
     assert "Traceback" not in out.stderr
 
 
+def test_collect_into_a_file_that_holds_demos_resumes_it(tmp_path):
+    """Collecting again into the same file never stores a seed twice; a file of another env's
+    settings is refused with one line before anything is written to it."""
+    from reactvla_bench.collect import collect
+
+    path, small = tmp_path / "d.hdf5", {"max_episode_steps": 20, "image_size": 16}
+    first = collect("RoboIMI-Transfer-v0", 2, path, keep_failed=True, env_kwargs=small,
+                    progress=False)
+    assert (first.kept, first.new) == (2, 2)
+    again = collect("RoboIMI-Transfer-v0", 3, path, keep_failed=True, env_kwargs=small,
+                    progress=False)
+    assert (again.kept, again.new, again.attempted) == (3, 1, 3)
+    with h5py.File(path) as file:
+        data = file["data"]
+        assert sorted(data) == ["demo_0", "demo_1", "demo_2"]
+        assert sorted(int(data[name].attrs["seed"]) for name in data) == [0, 1, 2]
+        assert data.attrs["total"] == 60
+    out = cli("collect", "--env", "RoboIMI-Transfer-v0", "--episodes", "1", "--max-steps",
+              "20", "--image-size", "24", "--keep-failed", "--out", str(path))
+    assert out.returncode == 2 and "Traceback" not in out.stderr
+    lines = out.stderr.strip().splitlines()
+    assert len(lines) == 1 and "already holds demos" in lines[0], out.stderr
+    with h5py.File(path) as file:
+        assert sorted(file["data"]) == ["demo_0", "demo_1", "demo_2"]
+
+
 def test_collect_writes_the_robomimic_layout(tmp_path):
     path = tmp_path / "demos" / "new" / "demos.hdf5"  # folders that do not exist yet
     out = cli("collect", "--env", "RoboIMI-Transfer-v0", "--episodes", "2", "--seed", "5",
