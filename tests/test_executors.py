@@ -575,6 +575,17 @@ def test_rtc_and_hard_masking_guide_to_the_old_chunk_shifted_by_s(name, schedule
         Timing(executor="hard:schedule=exp")
 
 
+def test_hard_masking_at_delay_0_makes_the_unguided_call():
+    """At d_hat = 0 hard masking weighs no action of the prefix: the executor calls infer,
+    not infer_guided, and executes what async executes; soft RTC still guides there."""
+    for s in (1, 4):
+        hard, soft = ClockPolicy(8), ClockPolicy(8)  # each records its episode's calls
+        got = executed(f"hard:s={s}", "steps:0", 8, steps=12, policy=hard)
+        assert got == executed(f"async:s={s}", "steps:0", 8, steps=12)
+        executed(f"rtc:s={s}", "steps:0", 8, steps=12, policy=soft)
+        assert hard.guided == [] and len(soft.guided) > 0, s
+
+
 @pytest.mark.parametrize("name", ["async", "rtc", "hold"])
 def test_a_call_whose_chunk_cannot_cover_its_share_is_infeasible(name):
     # feasible: d <= s (one call in flight) and d <= H - s (Kinetix's grid, eval_flow.py)

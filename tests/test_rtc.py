@@ -322,6 +322,22 @@ def test_guided_inference_with_beta_0_is_plain_inference(name, tmp_path):
     np.testing.assert_allclose(chunks[1], chunks[0], rtol=0, atol=1e-5)
 
 
+@pytest.mark.parametrize("name", list(POLICIES))
+def test_guided_inference_with_zero_weights_is_plain_inference_bit_for_bit(name, tmp_path):
+    """What lets rtc and hard call infer where the prefix weighs nothing (hard masking at
+    d_hat = 0): the same draws and the same floats as the guided call."""
+    make, most, _, action_dim = POLICIES[name]
+    policy, obs = make(tmp_path / "ck", n_action_steps=most)
+    chunks = []
+    for guided in (False, True):
+        policy.generator.manual_seed(0)
+        policy.history.clear()
+        chunks.append(policy.infer_guided(obs, np.full((most, action_dim), 0.3, np.float32),
+                                          np.zeros(most, np.float32), 5.0) if guided
+                      else policy.infer(obs))
+    np.testing.assert_array_equal(chunks[1], chunks[0])
+
+
 def test_diffusion_pigdm_is_the_models_guided_generate(tmp_path):
     # ``pigdm`` through the policy is DiffusionPolicyModel.generate(guidance=...) exactly;
     # ``capped`` differs where its cap binds: 20 DDIM steps of the tiny schedule's 20 start at

@@ -110,6 +110,11 @@ class RTCExecutor(AsyncExecutor):
             return policy.infer(obs)
         prefix = chunk[t - self._origin:]  # the actions planned for steps t, t + 1, ...
         weights = prefix_weights(expected_delay, len(prefix), len(prefix), self.schedule)
+        if not weights.any():
+            # a prefix that weighs nothing guides nothing (hard masking at d_hat = 0): the
+            # unguided call, which returns what the guided one would, bit for bit
+            # (tests/test_rtc.py), without its vector-Jacobian products
+            return policy.infer(obs)
         return policy.infer_guided(obs, prefix, weights.astype(np.float32), self.beta,
                                    guidance=self.guidance)
 
