@@ -8,8 +8,9 @@ many passes it makes. Here each of the worker's N slots plays its own episodes, 
 does, on a thread of its own, with an env and an executor of its own and a session of the
 one loaded policy (``fork``); the slots' ``infer``, ``infer_guided`` and ``infer_samples``
 requests go to one ``Batcher`` (serving/batching.py), whose thread alone runs the model: a
-pass starts once every slot that is playing has asked (at most ``WAIT_S`` after the first
-request), the requests of a kind in one pass (``infer_batch``, ``infer_guided_batch``), each
+pass starts once every slot that is playing has asked, however long that takes (a slot
+that is playing always asks again or ends its episode, and one that hangs is stopped by
+its episode's time limit, below), the requests of a kind in one pass (``infer_batch``, ``infer_guided_batch``), each
 row the answer its own call would get, or its own exception.
 
 What a row depends on. The policy's ``batch_rows`` is set to N, so every pass has the
@@ -43,11 +44,12 @@ from .errors import SetupError
 from .policies.base import Guide
 from .serving.batching import Batcher
 
-# How long a pass waits for the slots still playing to ask, after the first request: above
-# an env step and a RoboIMI reset, so that passes are whole; a slot that takes longer (an
-# longer (an env that hangs until its time limit) only slows the others, it never changes
-# their rows.
-WAIT_S = 0.05
+# How long a pass waits for the slots still playing to ask, after the first request: until
+# they all have (None), so that every pass is whole whatever the machine's load (a deadline
+# let a slot descheduled for longer than it miss passes: the rows stayed the same, the
+# batching did not). A slot that hangs stalls the others until its episode's time limit,
+# and then each of them is played again alone (workers.py, ``suspects``).
+WAIT_S = None
 
 
 def check_lockstep(config: Any, episodes: list) -> None:

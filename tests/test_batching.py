@@ -7,6 +7,7 @@ from __future__ import annotations
 import copy
 import sys
 import threading
+import time
 from pathlib import Path
 
 import numpy as np
@@ -104,6 +105,32 @@ def test_a_failing_batch_fails_each_request_once_and_is_not_retried():
     batcher.close()
     assert all(isinstance(answer, ValueError) for answer in answers)
     assert len(record.batches) == 1  # the batch, nothing run again
+
+
+def test_without_a_deadline_a_pass_waits_for_every_client():
+    """max_wait_s=None: the pass waits for the slow client however long it takes (here
+    longer than any deadline a test could afford to wait), and goes once a client leaves."""
+    record = Recorder()
+    clients = [2]
+    batcher = Batcher(record, max_batch=4, max_wait_s=None, clients=lambda: clients[0])
+    answers: dict = {}
+    first = threading.Thread(target=lambda: answers.update(a=batcher.infer("a", 1).action))
+    first.start()
+    time.sleep(0.3)
+    assert record.batches == []  # still waiting for the second client
+    batcher.infer("b", 2)
+    first.join(timeout=10)
+    assert [sorted(batch) for batch in record.batches] == [[1, 2]]
+    # a client that leaves: the pass waiting for it goes with the requests it has
+    alone = threading.Thread(target=lambda: batcher.infer("c", 3))
+    alone.start()
+    time.sleep(0.3)
+    assert len(record.batches) == 1
+    clients[0] = 1
+    batcher.poke()
+    alone.join(timeout=10)
+    batcher.close()
+    assert [sorted(batch) for batch in record.batches] == [[1, 2], [3]]
 
 
 def test_batcher_settings_are_checked():

@@ -3,7 +3,9 @@
 Each connection's thread hands its request to the ``Batcher`` and waits. One batching thread
 takes the oldest request, waits up to ``max_wait_s`` (from that request's arrival) for more,
 and stops waiting early once ``max_batch`` requests are in or every connected client has one
-in (none could come before a reply goes out). The batch then goes to the policy's
+in (none could come before a reply goes out). With ``max_wait_s=None`` it waits for that
+alone: the passes are then whole however slow a client is (``run --batch-episodes``'s
+slots, whose passes must not depend on the machine's load). The batch then goes to the policy's
 ``infer_batch`` (policies/base.py), which keeps each client's own episode state, so a reply
 does not depend on which requests shared its batch.
 
@@ -57,11 +59,11 @@ class Batcher:
     """``infer(session, obs)`` from any thread; the forward passes on one thread of its own.
     ``clients()`` says how many clients are connected (an early start once all have asked)."""
 
-    def __init__(self, infer_batch: InferBatch, max_batch: int, max_wait_s: float,
+    def __init__(self, infer_batch: InferBatch, max_batch: int, max_wait_s: float | None,
                  clients: Callable[[], int] = lambda: 1 << 30):
         if max_batch < 1:
             raise ValueError(f"max_batch must be at least 1, got {max_batch}")
-        if max_wait_s < 0:
+        if max_wait_s is not None and not max_wait_s >= 0:
             raise ValueError(f"max_wait must not be negative, got {max_wait_s}")
         self.infer_batch, self.max_batch, self.max_wait_s = infer_batch, max_batch, max_wait_s
         self.clients = clients
@@ -100,12 +102,17 @@ class Batcher:
             if first is POKE:
                 continue
             batch = [first]
-            deadline = first.arrived + self.max_wait_s
+            # no deadline: until every client has asked (a client that leaves pokes)
+            deadline = None if self.max_wait_s is None else first.arrived + self.max_wait_s
             stop = False
             while len(batch) < min(self.max_batch, max(self.clients(), 1)):
                 try:
-                    request = self._queue.get(timeout=max(deadline - clock(), 0.0)) \
-                        if deadline > clock() else self._queue.get_nowait()
+                    if deadline is None:
+                        request = self._queue.get()
+                    elif deadline > clock():
+                        request = self._queue.get(timeout=max(deadline - clock(), 0.0))
+                    else:
+                        request = self._queue.get_nowait()
                 except queue.Empty:
                     break
                 if request is None:
