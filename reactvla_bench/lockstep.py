@@ -10,8 +10,8 @@ one loaded policy (``fork``); the slots' ``infer``, ``infer_guided`` and ``infer
 requests go to one ``Batcher`` (serving/batching.py), whose thread alone runs the model: a
 pass starts once every slot that is playing has asked, however long that takes (a slot
 that is playing always asks again or ends its episode, and one that hangs is stopped by
-its episode's time limit, below), the requests of a kind in one pass (``infer_batch``, ``infer_guided_batch``), each
-row the answer its own call would get, or its own exception.
+its episode's time limit, below), the requests of a kind in one pass (``infer_batch``,
+``infer_guided_batch``), each row the answer its own call would get, or its own exception.
 
 What a row depends on. The policy's ``batch_rows`` is set to N, so every pass has the
 same number of rows whichever requests meet in it (common/policy.py ``pass_rows``): an
