@@ -309,7 +309,14 @@ def test_an_unknown_guidance_is_refused_in_one_line(name, tmp_path):
 
 
 @pytest.mark.parametrize("name", list(POLICIES))
-def test_guided_inference_with_beta_0_is_plain_inference(name, tmp_path):
+@pytest.mark.parametrize("weight, beta, atol", [
+    (1.0, 0.0, 1e-5),  # no guidance weight: plain inference, to the autograd's rounding
+    # a prefix that weighs nothing, what lets rtc and hard call infer there (hard masking
+    # at d_hat = 0): the same draws and the same floats, bit for bit
+    (0.0, 5.0, 0.0),
+])
+def test_guided_inference_that_cannot_pull_is_plain_inference(name, weight, beta, atol,
+                                                               tmp_path):
     make, most, _, action_dim = POLICIES[name]
     policy, obs = make(tmp_path / "ck", n_action_steps=most)
     chunks = []
@@ -317,25 +324,9 @@ def test_guided_inference_with_beta_0_is_plain_inference(name, tmp_path):
         policy.generator.manual_seed(0)
         policy.history.clear()
         chunks.append(policy.infer_guided(obs, np.full((3, action_dim), 9.0, np.float32),
-                                          np.ones(3, np.float32), 0.0) if guided
+                                          np.full(3, weight, np.float32), beta) if guided
                       else policy.infer(obs))
-    np.testing.assert_allclose(chunks[1], chunks[0], rtol=0, atol=1e-5)
-
-
-@pytest.mark.parametrize("name", list(POLICIES))
-def test_guided_inference_with_zero_weights_is_plain_inference_bit_for_bit(name, tmp_path):
-    """What lets rtc and hard call infer where the prefix weighs nothing (hard masking at
-    d_hat = 0): the same draws and the same floats as the guided call."""
-    make, most, _, action_dim = POLICIES[name]
-    policy, obs = make(tmp_path / "ck", n_action_steps=most)
-    chunks = []
-    for guided in (False, True):
-        policy.generator.manual_seed(0)
-        policy.history.clear()
-        chunks.append(policy.infer_guided(obs, np.full((most, action_dim), 0.3, np.float32),
-                                          np.zeros(most, np.float32), 5.0) if guided
-                      else policy.infer(obs))
-    np.testing.assert_array_equal(chunks[1], chunks[0])
+    np.testing.assert_allclose(chunks[1], chunks[0], rtol=0, atol=atol)
 
 
 def test_diffusion_pigdm_is_the_models_guided_generate(tmp_path):
