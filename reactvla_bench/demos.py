@@ -88,7 +88,9 @@ class DemoWriter:
             "env_kwargs": settings,
             "control_hz": control_hz,
         })
-        self.count = len(self.seeds)
+        # the next demo's index: the groups, not the seeds (a file written before resuming
+        # existed may hold a seed twice)
+        self.count = sum(1 for name in self.data if name.startswith("demo_"))
         self.data.attrs.setdefault("total", 0)
 
     def write(self, episode: Episode) -> str:
